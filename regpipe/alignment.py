@@ -1,0 +1,40 @@
+"""Closed-form least-squares rigid alignment of paired points (Kabsch / Umeyama without scale)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Relative size of the second singular value of the cross-covariance below
+#: which the pairs are treated as collinear (rotation about the line undetermined).
+COLLINEAR_TOL = 1e-10
+
+
+class DegenerateCorrespondences(Exception):
+    """The pairs do not determine a rotation (all at one point, or on one line)."""
+
+
+def best_fit_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R, t minimising sum |R s_i + t - t_i|^2 over paired rows; R is a proper rotation.
+
+    Coordinates are centred first, so clouds far from the origin lose no
+    precision.  Raises DegenerateCorrespondences for fewer than 3 pairs or
+    pairs that are all coincident or collinear.  Coplanar pairs are fine: the
+    determinant fix picks the rotation, not the reflection.
+    """
+    if len(source) != len(target):
+        raise ValueError(f"paired arrays differ in length: {len(source)} and {len(target)}")
+    if len(source) < 3:
+        raise DegenerateCorrespondences(f"{len(source)} correspondences, at least 3 are needed")
+    source_mean = source.mean(axis=0)
+    target_mean = target.mean(axis=0)
+    covariance = (source - source_mean).T @ (target - target_mean)
+    u, s, vt = np.linalg.svd(covariance)
+    if not np.isfinite(s).all() or s[0] <= 0.0:
+        raise DegenerateCorrespondences("all correspondences coincide")
+    if s[1] <= COLLINEAR_TOL * s[0]:
+        raise DegenerateCorrespondences("correspondences are collinear")
+    fix = np.ones(3)
+    fix[2] = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rotation = (vt.T * fix) @ u.T
+    translation = target_mean - rotation @ source_mean
+    return rotation, translation

@@ -1,0 +1,266 @@
+"""The ``regpipe`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from regpipe import datasets
+from regpipe.cloud import PointCloud
+from regpipe.errors import RegpipeError
+from regpipe.io import read_cloud, write_ply
+from regpipe.pipeline import Pipeline, RunReport
+from regpipe.registry import default_registry
+from regpipe.transform import RigidTransform
+
+DATASET_PREFIX = "dataset:"
+
+
+class UsageError(RegpipeError):
+    """Bad command-line usage (argparse's complaints, as one line)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit status 2, like every other user error
+        raise UsageError(f"{message} (see `{self.prog} --help`)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="regpipe", description="Compose and compare point-cloud registration pipelines.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    plugins = sub.add_parser("plugins", help="list every component and the plugin that provides it")
+    plugins.add_argument("--json", action="store_true")
+
+    ds = sub.add_parser("datasets", help="list named datasets, or fetch one")
+    ds.add_argument("--json", action="store_true")
+    ds_sub = ds.add_subparsers(dest="action", parser_class=_Parser)
+    fetch = ds_sub.add_parser("fetch", help="download a dataset into the cache (checksum verified)")
+    fetch.add_argument("name")
+
+    sample = sub.add_parser("sample", help="resample one cloud")
+    sample.add_argument("input", help="cloud file or dataset:NAME")
+    sample.add_argument("--sampler", required=True, help="sampler spec, e.g. 'voxel(size=0.002)'")
+    sample.add_argument("--output", required=True, type=Path, help="PLY file to write")
+    sample.add_argument("--seed", type=int, default=0)
+    sample.add_argument("--json", action="store_true")
+
+    run = sub.add_parser("run", help="register SOURCE onto TARGET with one pipeline")
+    run.add_argument("source", help="cloud file or dataset:NAME")
+    run.add_argument("target", help="cloud file or dataset:NAME")
+    run.add_argument("--sampler", default="identity", help="spec for both clouds (default: identity)")
+    run.add_argument("--target-sampler", default=None, help="spec for the target (default: --sampler)")
+    run.add_argument("--index", default="kdtree", help="neighbour index spec (default: kdtree)")
+    run.add_argument("--registrar", default="icp", help="registrar spec (default: icp)")
+    run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
+    run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
+    run.add_argument("--output", type=Path, help="write the aligned source cloud to this PLY file")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--json", action="store_true")
+    return parser
+
+
+def _load(argument: str) -> PointCloud:
+    if argument.startswith(DATASET_PREFIX):
+        return datasets.load(argument[len(DATASET_PREFIX):])
+    return read_cloud(argument)
+
+
+def _dataset_name(argument: str) -> str | None:
+    return argument[len(DATASET_PREFIX):] if argument.startswith(DATASET_PREFIX) else None
+
+
+def _console():
+    from rich.console import Console
+
+    console = Console()
+    if not console.is_terminal:  # pipes and files: wide enough not to fold dataset names
+        console = Console(width=120)
+    return console
+
+
+def _table(title: str, columns: list[str], rows: list[list[Any]]):
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=title)
+    for i, column in enumerate(columns):
+        table.add_column(column, no_wrap=(i == 0))
+    for row in rows:
+        table.add_row(*(escape("" if v is None else str(v)) for v in row))
+    return table
+
+
+# commands -------------------------------------------------------------------
+def cmd_plugins(args) -> int:
+    registry = default_registry()
+    rows = [
+        {
+            "kind": p.component.kind,
+            "name": p.component.name,
+            "distribution": p.distribution,
+            "version": p.version,
+            "plugin": p.plugin,
+            "status": "ok",
+            "error": None,
+            "aliases": list(p.component.aliases),
+            "parameters": {param.name: _jsonable(param.default) for param in p.component.params},
+            "doc": p.component.doc,
+        }
+        for p in registry.provided()
+    ]
+    rows += [
+        {"kind": None, "name": b.plugin, "distribution": b.distribution, "version": b.version,
+         "plugin": b.plugin, "status": "broken", "error": b.error, "aliases": [], "parameters": {}, "doc": ""}
+        for b in registry.broken
+    ]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    _console().print(_table(
+        "regpipe components",
+        ["kind", "name", "parameters (defaults)", "distribution", "version", "status"],
+        [[r["kind"] or "-", r["name"], ", ".join(f"{k}={v!r}" for k, v in r["parameters"].items()),
+          r["distribution"], r["version"], r["status"] if r["error"] is None else f"broken: {r['error']}"]
+         for r in rows],
+    ))
+    return 0
+
+
+def _jsonable(value: Any) -> Any:
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else repr(value)
+    return repr(value)
+
+
+def cmd_datasets(args) -> int:
+    if args.action == "fetch":
+        dataset = datasets.get(args.name)
+        found = datasets.path(args.name, download=True, progress=not args.json)
+        if args.json:
+            print(json.dumps({"name": dataset.name, "path": str(found)}))
+        else:
+            print(f"{dataset.name}: {found}")
+        return 0
+    rows = []
+    for dataset in datasets.DATASETS.values():
+        found = datasets.locate(dataset)
+        rows.append({
+            "name": dataset.name,
+            "description": dataset.description,
+            "points": dataset.points,
+            "bundled": dataset.bundled,
+            "path": None if found is None else str(found),
+            "available": found is not None,
+            "downloadable": dataset.download is not None,
+        })
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    _console().print(_table(
+        "regpipe datasets",
+        ["name", "points", "where", "description"],
+        [[r["name"], r["points"] or "", "bundled" if r["bundled"] else (r["path"] or
+          ("not here: `regpipe datasets fetch`" if r["downloadable"] else f"not here: set ${datasets.DATA_DIR_ENV}")),
+          r["description"]] for r in rows],
+    ))
+    return 0
+
+
+def cmd_sample(args) -> int:
+    import numpy as np
+
+    sampler = default_registry().create("sampler", args.sampler, where="--sampler")
+    cloud = _load(args.input)
+    start = time.perf_counter()
+    out = sampler.sample(cloud, np.random.default_rng(args.seed))
+    elapsed = time.perf_counter() - start
+    write_ply(args.output, out)
+    summary = {"input_points": len(cloud), "output_points": len(out), "elapsed_s": elapsed, "output": str(args.output)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{len(cloud)} -> {len(out)} points in {elapsed:.3f} s, written to {args.output}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    pipeline = Pipeline(args.sampler, args.target_sampler, args.index, args.registrar)
+    initial = RigidTransform.load(args.init) if args.init else None
+    truth = RigidTransform.load(args.ground_truth) if args.ground_truth else None
+    source, target = _load(args.source), _load(args.target)
+    if truth is None:
+        names = _dataset_name(args.source), _dataset_name(args.target)
+        if None not in names:
+            truth = datasets.ground_truth(*names)
+    report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
+    if args.output:
+        write_ply(args.output, source.transformed(report.result.transform))
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    else:
+        _print_run(report)
+    return 0
+
+
+def _print_run(report: RunReport) -> None:
+    r, t = report.result, report.timings
+    rows = [
+        ["stop reason", f"{r.stop_reason} ({'converged' if r.converged else 'not converged'})"],
+        ["iterations", r.iterations],
+        ["points (source / target)", f"{report.source_points} / {report.target_points}"],
+        ["fitness", f"{r.fitness:.4f}"],
+        ["inlier rmse", f"{r.inlier_rmse:.6g}"],
+    ]
+    if report.error is not None:
+        e = report.error
+        rows += [
+            ["rotation error [deg]", f"{e.rotation_deg:.3g}"],
+            ["translation error", f"{e.translation:.3g} ({e.translation_rel:.3g} of the target diagonal)"],
+        ]
+    rows += [["time: sample / index / register / total [s]",
+              f"{t.sample_s:.3f} / {t.index_build_s:.3f} / {t.register_s:.3f} / {t.total_s:.3f}"]]
+    console = _console()
+    console.print(_table("regpipe run", ["", "value"], rows))
+    if r.notes:
+        console.print(r.notes)
+
+
+COMMANDS = {"plugins": cmd_plugins, "datasets": cmd_datasets, "sample": cmd_sample, "run": cmd_run}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    debug = "--debug" in argv
+    try:
+        args = _parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except RegpipeError as exc:
+        if debug:
+            raise
+        print(f"regpipe: error: {_single_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("regpipe: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"regpipe: internal error: {type(exc).__name__}: {_single_line(exc)} "
+              "(rerun with --debug for the traceback)", file=sys.stderr)
+        return 1
+
+
+def _single_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""PointCloud: the value every sampler, index and registrar exchanges."""
+
+from __future__ import annotations
+
+import attrs
+import numpy as np
+
+from regpipe.errors import InputError
+
+
+def _frozen_array(value, dtype, name: str, *, columns: int | None) -> np.ndarray:
+    """Validate and return a read-only C-contiguous array (copied unless already so)."""
+    try:
+        array = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise InputError(f"{name}: cannot be read as an array ({exc})") from None
+    if array.dtype == object or not (
+        np.issubdtype(array.dtype, np.number) or array.dtype == bool
+    ):
+        raise InputError(f"{name}: expected numbers, got dtype {array.dtype}")
+    if np.issubdtype(array.dtype, np.complexfloating):
+        raise InputError(f"{name}: expected real numbers, got dtype {array.dtype}")
+    if columns is not None and (array.ndim != 2 or array.shape[1] != columns):
+        raise InputError(f"{name}: expected an N x {columns} array, got shape {array.shape}")
+    if array.dtype != dtype or array.flags.writeable or not array.flags.c_contiguous:
+        array = np.array(array, dtype=dtype, order="C", copy=True)
+        array.setflags(write=False)
+    return array
+
+
+def _finite(name: str, array: np.ndarray) -> None:
+    if array.size and not np.isfinite(array).all():
+        bad = int(np.flatnonzero(~np.isfinite(array).all(axis=1))[0])
+        raise InputError(f"{name}: row {bad} is not finite ({array[bad].tolist()})")
+
+
+def _points(value) -> np.ndarray:
+    array = _frozen_array(value, np.float64, "points", columns=3)
+    _finite("points", array)
+    return array
+
+
+def _optional(dtype, name):
+    def convert(value):
+        if value is None:
+            return None
+        array = _frozen_array(value, dtype, name, columns=3)
+        if dtype == np.float64:
+            _finite(name, array)
+        return array
+
+    return convert
+
+
+@attrs.frozen(eq=False, repr=False)
+class PointCloud:
+    """N x 3 float64 points, with optional normals (N x 3) and triangle faces (M x 3).
+
+    Arrays are stored read-only, so a cloud can be shared between pipeline
+    stages without defensive copies.
+    """
+
+    points: np.ndarray = attrs.field(converter=_points)
+    normals: np.ndarray | None = attrs.field(default=None, converter=_optional(np.float64, "normals"))
+    faces: np.ndarray | None = attrs.field(default=None, converter=_optional(np.int64, "faces"))
+
+    def __attrs_post_init__(self) -> None:
+        n = len(self.points)
+        if self.normals is not None and len(self.normals) != n:
+            raise InputError(f"normals: expected {n} rows (one per point), got {len(self.normals)}")
+        if self.faces is not None and self.faces.size:
+            low, high = int(self.faces.min()), int(self.faces.max())
+            if low < 0 or high >= n:
+                raise InputError(f"faces: vertex indices must lie in [0, {n}), found {low}..{high}")
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def __repr__(self) -> str:
+        extras = [w for w, a in (("normals", self.normals), ("faces", self.faces)) if a is not None]
+        return f"PointCloud({len(self)} points{''.join(', ' + e for e in extras)})"
+
+    @property
+    def diagonal(self) -> float:
+        """Length of the axis-aligned bounding box diagonal (0 for an empty cloud)."""
+        if not len(self):
+            return 0.0
+        return float(np.linalg.norm(self.points.max(axis=0) - self.points.min(axis=0)))
+
+    def select(self, indices: np.ndarray) -> PointCloud:
+        """The cloud of the given points (faces are dropped: they no longer index it)."""
+        normals = None if self.normals is None else self.normals[indices]
+        return PointCloud(self.points[indices], normals=normals)
+
+    def transformed(self, transform) -> PointCloud:
+        """The cloud moved by a RigidTransform (normals rotated, faces kept)."""
+        normals = None if self.normals is None else self.normals @ transform.rotation.T
+        return PointCloud(transform.apply(self.points), normals=normals, faces=self.faces)
+
+    def require(self, minimum: int, what: str) -> None:
+        """Raise InputError unless the cloud has at least ``minimum`` points."""
+        if len(self) < minimum:
+            raise InputError(f"{what} needs at least {minimum} points, the cloud has {len(self)}")

@@ -1,0 +1,28 @@
+"""The errors regpipe raises on purpose.
+
+Every error a user can cause derives from :class:`RegpipeError`; the CLI turns
+these into one line on stderr and exit status 2.  Anything else that escapes is
+a bug in regpipe or a plugin and exits with status 1.
+"""
+
+from __future__ import annotations
+
+
+class RegpipeError(Exception):
+    """Root of every error regpipe raises on purpose."""
+
+
+class InputError(RegpipeError, ValueError):
+    """Bad data: a cloud, transform or file that is not what it must be."""
+
+
+class SpecError(RegpipeError, ValueError):
+    """A component spec or parameter that cannot be resolved."""
+
+
+class PluginError(RegpipeError):
+    """A plugin that failed to load, register or behave as its protocol says."""
+
+
+class DatasetError(RegpipeError):
+    """A dataset that is unknown, unavailable or failed its checksum."""

@@ -1,0 +1,127 @@
+"""Reading and writing clouds: PLY (ascii or binary, via plyfile), XYZ/CSV text, .npy."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import plyfile
+
+from regpipe.cloud import PointCloud
+from regpipe.errors import InputError
+
+TEXT_SUFFIXES = {".xyz", ".txt", ".csv", ".pts", ".asc"}
+SUFFIXES = {".ply", ".npy", *TEXT_SUFFIXES}
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def read_cloud(path: str | os.PathLike) -> PointCloud:
+    """Read a cloud; the format comes from the suffix.  Errors name the file."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise InputError(f"{path}: unknown cloud format {suffix or '(no suffix)'!r}; known: {', '.join(sorted(SUFFIXES))}")
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, not a file")
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    try:
+        if suffix == ".ply":
+            return _read_ply(path)
+        if suffix == ".npy":
+            return _from_columns(np.load(path, allow_pickle=False), path)
+        return _read_text(path)
+    except InputError:
+        raise
+    except PermissionError:
+        raise InputError(f"{path}: permission denied") from None
+    except Exception as exc:  # any parser failure on a bad file is the file's fault
+        raise InputError(f"{path}: cannot read ({_one_line(exc)})") from None
+
+
+def _read_ply(path: Path) -> PointCloud:
+    with open(path, "rb") as stream:
+        ply = plyfile.PlyData.read(stream, mmap=False)
+    try:
+        vertex = ply["vertex"]
+    except KeyError:
+        raise InputError(f"{path}: PLY file has no 'vertex' element") from None
+    names = vertex.data.dtype.names or ()
+    missing = [c for c in "xyz" if c not in names]
+    if missing:
+        raise InputError(f"{path}: PLY vertex element lacks propert{'y' if len(missing) == 1 else 'ies'} {', '.join(missing)}")
+    points = np.column_stack([vertex[c] for c in "xyz"]).astype(np.float64)
+    normals = None
+    if all(c in names for c in ("nx", "ny", "nz")):
+        normals = np.column_stack([vertex[c] for c in ("nx", "ny", "nz")]).astype(np.float64)
+    faces = None
+    if "face" in ply:
+        face = ply["face"]
+        key = next((k for k in ("vertex_indices", "vertex_index") if k in (face.data.dtype.names or ())), None)
+        if key is not None and len(face.data):
+            lists = face[key]
+            lengths = np.fromiter((len(f) for f in lists), dtype=np.int64, count=len(lists))
+            if (lengths != 3).any():
+                raise InputError(f"{path}: only triangle faces are supported (found faces of {sorted(set(lengths))} vertices)")
+            faces = np.vstack(lists).astype(np.int64)
+    return _checked(path, points, normals, faces)
+
+
+def _read_text(path: Path) -> PointCloud:
+    with open(path, encoding="utf-8", errors="strict") as stream:
+        first = stream.readline()
+    delimiter = "," if "," in first else None
+    skip = 0
+    try:
+        [float(v) for v in first.replace(",", " ").split()]
+    except ValueError:
+        skip = 1  # a header row such as "x,y,z"
+    try:
+        data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64)
+    except ValueError as exc:
+        raise InputError(f"{path}: bad line ({_one_line(exc)})") from None
+    return _from_columns(data, path)
+
+
+def _from_columns(data: np.ndarray, path: Path) -> PointCloud:
+    if data.ndim != 2 or data.shape[1] not in (3, 6):
+        raise InputError(f"{path}: expected 3 columns (x y z) or 6 (x y z nx ny nz), got shape {data.shape}")
+    if not np.issubdtype(data.dtype, np.number):
+        raise InputError(f"{path}: expected numbers, got dtype {data.dtype}")
+    normals = data[:, 3:6] if data.shape[1] == 6 else None
+    return _checked(path, data[:, :3], normals, None)
+
+
+def _checked(path: Path, points, normals, faces) -> PointCloud:
+    if not len(points):
+        raise InputError(f"{path}: the file holds no points")
+    try:
+        return PointCloud(points, normals=normals, faces=faces)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def write_ply(path: str | os.PathLike, cloud: PointCloud, *, binary: bool = True) -> None:
+    """Write a cloud as PLY with float64 coordinates (normals and faces when present)."""
+    path = Path(path)
+    fields = [("x", "f8"), ("y", "f8"), ("z", "f8")]
+    if cloud.normals is not None:
+        fields += [("nx", "f8"), ("ny", "f8"), ("nz", "f8")]
+    vertex = np.empty(len(cloud), dtype=fields)
+    for j, axis in enumerate("xyz"):
+        vertex[axis] = cloud.points[:, j]
+        if cloud.normals is not None:
+            vertex["n" + axis] = cloud.normals[:, j]
+    elements = [plyfile.PlyElement.describe(vertex, "vertex")]
+    if cloud.faces is not None:
+        face = np.empty(len(cloud.faces), dtype=[("vertex_indices", "i4", (3,))])
+        face["vertex_indices"] = cloud.faces
+        elements.append(plyfile.PlyElement.describe(face, "face"))
+    try:
+        plyfile.PlyData(elements, text=not binary, comments=["written by regpipe"]).write(str(path))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None

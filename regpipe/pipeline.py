@@ -1,0 +1,159 @@
+"""Pipeline: sample both clouds, build the index on the target, register, score."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import attrs
+import numpy as np
+
+from regpipe.cloud import PointCloud
+from regpipe.errors import InputError, PluginError
+from regpipe.metrics import PoseError, pose_error
+from regpipe.protocols import NeighborIndex, Registrar, Sampler
+from regpipe.registry import Registry, default_registry
+from regpipe.result import RegistrationResult
+from regpipe.transform import RigidTransform
+
+
+@attrs.frozen
+class Timings:
+    """Wall-clock seconds per stage."""
+
+    sample_s: float
+    index_build_s: float
+    register_s: float
+    total_s: float
+
+
+@attrs.frozen
+class RunReport:
+    """Everything one run produced; errors are None without ground truth."""
+
+    result: RegistrationResult
+    timings: Timings
+    source_points: int  # after sampling
+    target_points: int
+    error: PoseError | None
+    history_errors: tuple[PoseError, ...] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready data (the schema of ``regpipe run --json``)."""
+        r = self.result
+        history = []
+        for i, record in enumerate(r.history):
+            row = {
+                "iteration": record.iteration,
+                "elapsed_s": record.elapsed_s,
+                "rmse": record.rmse,
+                "fitness": record.fitness,
+                "correspondences": record.correspondences,
+            }
+            if self.history_errors is not None:
+                row["rotation_error_deg"] = self.history_errors[i].rotation_deg
+                row["translation_error"] = self.history_errors[i].translation
+            history.append(row)
+        e = self.error
+        return {
+            "transform": r.transform.tolist(),
+            "converged": r.converged,
+            "iterations": r.iterations,
+            "stop_reason": r.stop_reason,
+            "fitness": r.fitness,
+            "inlier_rmse": r.inlier_rmse,
+            "rotation_error_deg": None if e is None else e.rotation_deg,
+            "translation_error": None if e is None else e.translation,
+            "translation_error_rel": None if e is None else e.translation_rel,
+            "source_points": self.source_points,
+            "target_points": self.target_points,
+            "timings": attrs.asdict(self.timings),
+            "notes": r.notes,
+            "history": history,
+        }
+
+
+@attrs.define(init=False)
+class Pipeline:
+    """A sampler (and optionally a different one for the target), an index and a registrar.
+
+    Each part is a spec (``"voxel(size=0.002)"``, a mapping) or a ready object
+    with the protocol's methods.  Specs are resolved when the pipeline is
+    made, so a misspelt name fails before any data is read.
+    """
+
+    sampler: Sampler
+    target_sampler: Sampler
+    index: NeighborIndex | None
+    registrar: Registrar
+
+    def __init__(
+        self,
+        sampler: Any = "identity",
+        target_sampler: Any = None,
+        index: Any = "kdtree",
+        registrar: Any = "icp",
+        *,
+        registry: Registry | None = None,
+    ) -> None:
+        registry = registry or default_registry()
+        self.sampler = registry.resolve("sampler", sampler, where="sampler")
+        self.target_sampler = (
+            self.sampler if target_sampler is None else registry.resolve("sampler", target_sampler, where="target_sampler")
+        )
+        self.registrar = registry.resolve("registrar", registrar, where="registrar")
+        self.index = registry.resolve("index", index, where="index")
+
+    def run(
+        self,
+        source: PointCloud,
+        target: PointCloud,
+        initial: RigidTransform | None = None,
+        ground_truth: RigidTransform | None = None,
+        *,
+        seed: int | np.random.SeedSequence | None = 0,
+    ) -> RunReport:
+        """Register ``source`` onto ``target``; ground truth maps source into the target frame."""
+        for name, cloud in (("source", source), ("target", target)):
+            if not isinstance(cloud, PointCloud):
+                raise InputError(f"{name}: expected a PointCloud, got {type(cloud).__name__}")
+        initial = RigidTransform.identity() if initial is None else initial
+        source_rng, target_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+
+        t0 = time.perf_counter()
+        sampled_source = _checked_sample(self.sampler, source, source_rng, "sampler")
+        sampled_target = _checked_sample(self.target_sampler, target, target_rng, "target_sampler")
+        t1 = time.perf_counter()
+        index = None
+        if getattr(self.registrar, "uses_index", True):
+            index = self.index.build(sampled_target.points)
+        t2 = time.perf_counter()
+        result = self.registrar.register(sampled_source, sampled_target, initial, index)
+        t3 = time.perf_counter()
+        if not isinstance(result, RegistrationResult):
+            raise PluginError(
+                f"registrar {type(self.registrar).__name__} returned a {type(result).__name__}, "
+                "not a RegistrationResult"
+            )
+        error = history_errors = None
+        if ground_truth is not None:
+            diagonal = target.diagonal
+            error = pose_error(result.transform, ground_truth, diagonal)
+            history_errors = tuple(pose_error(h.transform, ground_truth, diagonal) for h in result.history)
+        return RunReport(
+            result=result,
+            timings=Timings(t1 - t0, t2 - t1, t3 - t2, t3 - t0),
+            source_points=len(sampled_source),
+            target_points=len(sampled_target),
+            error=error,
+            history_errors=history_errors,
+        )
+
+
+def _checked_sample(sampler: Sampler, cloud: PointCloud, rng: np.random.Generator, role: str) -> PointCloud:
+    out = sampler.sample(cloud, rng)
+    if not isinstance(out, PointCloud):
+        raise PluginError(f"{role} {type(sampler).__name__} returned a {type(out).__name__}, not a PointCloud")
+    if not len(out):
+        raise InputError(f"{role} {type(sampler).__name__} returned an empty cloud from {len(cloud)} points")
+    return out

@@ -1,0 +1,208 @@
+"""The component registry: plugins found through entry points, components by kind and name.
+
+Loading follows pytest's model.  Every entry point in the ``regpipe`` group is
+a plugin, regpipe's own built-ins included.  Set ``REGPIPE_DISABLE_PLUGIN_AUTOLOAD=1``
+to load only regpipe's built-ins, plus the plugins named in ``REGPIPE_PLUGINS``
+(comma separated entry-point names).  A plugin that fails to import or whose
+hook raises is recorded as broken and the others load as usual.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Iterable
+from importlib import metadata
+from typing import Any
+
+import attrs
+import pluggy
+
+from regpipe import hookspecs
+from regpipe.component import Component
+from regpipe.errors import PluginError, RegpipeError, SpecError
+from regpipe.protocols import KINDS
+from regpipe.spec import ComponentSpec, parse_spec
+
+ENTRY_POINT_GROUP = "regpipe"
+DISABLE_AUTOLOAD_ENV = "REGPIPE_DISABLE_PLUGIN_AUTOLOAD"
+PLUGINS_ENV = "REGPIPE_PLUGINS"
+_OWN_DISTRIBUTION = "regpipe"
+
+
+@attrs.frozen
+class Provided:
+    """A component together with where it came from."""
+
+    component: Component
+    plugin: str
+    distribution: str | None
+    version: str | None
+
+
+@attrs.frozen
+class BrokenPlugin:
+    plugin: str
+    distribution: str | None
+    version: str | None
+    error: str
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class Registry:
+    """Components by (kind, name), and the plugins that failed."""
+
+    def __init__(self) -> None:
+        self.plugin_manager = pluggy.PluginManager(hookspecs.PROJECT)
+        self.plugin_manager.add_hookspecs(hookspecs)
+        self._provided: dict[tuple[str, str], Provided] = {}
+        self._aliases: dict[tuple[str, str], str] = {}
+        self.broken: list[BrokenPlugin] = []
+
+    # loading ----------------------------------------------------------------
+    def load_entry_points(self, *, autoload: bool | None = None, allowed: Iterable[str] | None = None) -> None:
+        if autoload is None:
+            autoload = os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0")
+        if allowed is None:
+            allowed = [n.strip() for n in os.environ.get(PLUGINS_ENV, "").split(",") if n.strip()]
+        allowed = set(allowed)
+        pm = self.plugin_manager
+        points = sorted(
+            metadata.entry_points(group=ENTRY_POINT_GROUP),
+            key=lambda ep: (_dist_name(ep) != _OWN_DISTRIBUTION, ep.name),
+        )
+        for ep in points:
+            if not autoload and _dist_name(ep) != _OWN_DISTRIBUTION and ep.name not in allowed:
+                pm.set_blocked(ep.name)
+                continue
+            try:
+                pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP, name=ep.name)
+            except Exception as exc:  # any failure of third-party code is reported, not raised
+                self.broken.append(BrokenPlugin(ep.name, _dist_name(ep), _dist_version(ep), _one_line(exc)))
+                if pm.get_plugin(ep.name) is not None:
+                    pm.unregister(name=ep.name)
+        self._collect()
+
+    def register_plugin(self, plugin: object, name: str) -> None:
+        """Register a plugin object directly (no entry point), e.g. from a script."""
+        try:
+            self.plugin_manager.register(plugin, name=name)
+        except Exception as exc:
+            raise PluginError(f"plugin {name!r} cannot be registered: {_one_line(exc)}") from None
+        self._collect(only=name)
+
+    def _collect(self, only: str | None = None) -> None:
+        pm = self.plugin_manager
+        dists = {id(plugin): dist for plugin, dist in pm.list_plugin_distinfo()}
+        for impl in pm.hook.regpipe_components.get_hookimpls():
+            if only is not None and impl.plugin_name != only:
+                continue
+            dist = dists.get(id(impl.plugin))
+            dist_name = dist.project_name if dist is not None else None
+            version = dist.version if dist is not None else None
+            try:
+                components = impl.function()
+                if not isinstance(components, (list, tuple)) or not all(
+                    isinstance(c, Component) for c in components
+                ):
+                    raise PluginError("regpipe_components() must return a list of regpipe.Component")
+            except Exception as exc:
+                self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, _one_line(exc)))
+                continue
+            for component in components:
+                try:
+                    self.add(component, plugin=impl.plugin_name, distribution=dist_name, version=version)
+                except PluginError as exc:  # a name clash loses that component only
+                    self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, str(exc)))
+
+    def add(self, component: Component, *, plugin: str = "<python>", distribution=None, version=None) -> None:
+        """Add one component; a name already taken for its kind is an error."""
+        for name in (component.name, *component.aliases):
+            key = (component.kind, name)
+            if key in self._provided or key in self._aliases:
+                owner = self._provided[(component.kind, self._aliases.get(key, name))].plugin
+                raise PluginError(
+                    f"{component.kind} name {name!r} of plugin {plugin!r} is already provided by plugin {owner!r}"
+                )
+        self._provided[(component.kind, component.name)] = Provided(component, plugin, distribution, version)
+        for alias in component.aliases:
+            self._aliases[(component.kind, alias)] = component.name
+
+    # lookup -----------------------------------------------------------------
+    def names(self, kind: str) -> list[str]:
+        return sorted(name for k, name in self._provided if k == kind)
+
+    def provided(self) -> list[Provided]:
+        return [self._provided[key] for key in sorted(self._provided)]
+
+    def lookup(self, kind: str, name: str) -> Provided:
+        if kind not in KINDS:
+            raise SpecError(f"unknown component kind {kind!r}; known kinds: {', '.join(KINDS)}")
+        name = self._aliases.get((kind, name), name)
+        try:
+            return self._provided[(kind, name)]
+        except KeyError:
+            known = ", ".join(self.names(kind)) or "none"
+            hint = ""
+            if self.broken:
+                hint = f" (broken plugins: {', '.join(b.plugin for b in self.broken)}; see `regpipe plugins`)"
+            raise SpecError(f"unknown {kind} {name!r}; known {kind} names: {known}{hint}") from None
+
+    def create(self, kind: str, spec: str | dict | ComponentSpec, *, where: str | None = None) -> Any:
+        """Build a component from its spec, validating name and parameters."""
+        where = where or kind
+        prefix = "" if where == kind else f"{where}: "
+        spec = parse_spec(spec, where=where)
+        try:
+            provided = self.lookup(kind, spec.name)
+            values = provided.component.bind(spec.params)
+        except SpecError as exc:
+            raise SpecError(f"{prefix}{exc}") from None
+        component = provided.component
+        label = f"{kind} '{component.name}'"
+        try:
+            instance = component.factory(**values)
+        except (RegpipeError, TypeError, ValueError) as exc:  # the component's own parameter checks
+            raise SpecError(f"{prefix}{label}: {exc}") from None
+        except Exception as exc:
+            raise PluginError(f"{label} of plugin {provided.plugin!r} failed to construct: {_one_line(exc)}") from None
+        protocol = KINDS[kind]
+        if not isinstance(instance, protocol):
+            raise PluginError(
+                f"{label} of plugin {provided.plugin!r} returned a {type(instance).__name__}, "
+                f"which is not a {protocol.__name__}"
+            )
+        return instance
+
+    def resolve(self, kind: str, spec_or_object: Any, *, where: str | None = None) -> Any:
+        """A ready component: objects satisfying the protocol pass through, specs are built."""
+        if isinstance(spec_or_object, (str, dict, ComponentSpec)):
+            return self.create(kind, spec_or_object, where=where)
+        if isinstance(spec_or_object, KINDS[kind]):
+            return spec_or_object
+        raise SpecError(
+            f"{where or kind}: expected a {kind} spec or an object with the {KINDS[kind].__name__} "
+            f"methods, got {type(spec_or_object).__name__}"
+        )
+
+
+def _dist_name(ep: metadata.EntryPoint) -> str | None:
+    dist = getattr(ep, "dist", None)
+    return dist.metadata["Name"] if dist is not None else None
+
+
+def _dist_version(ep: metadata.EntryPoint) -> str | None:
+    dist = getattr(ep, "dist", None)
+    return dist.version if dist is not None else None
+
+
+@functools.lru_cache(maxsize=1)
+def default_registry() -> Registry:
+    """The process-wide registry, loaded from entry points on first use."""
+    registry = Registry()
+    registry.load_entry_points()
+    return registry

@@ -1,0 +1,86 @@
+"""Component specs: how a component is named in Python, on the CLI and in configs.
+
+Three spellings, one meaning::
+
+    "voxel"                                 # defaults
+    "voxel(size=0.005)"                     # Python literals, never evaluated as code
+    {"name": "voxel", "size": 0.005}        # a mapping, as a TOML table gives it
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from collections.abc import Mapping
+from typing import Any
+
+import attrs
+
+from regpipe.errors import SpecError
+
+NAME_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*")
+_SPEC_PATTERN = re.compile(r"\s*(?P<name>[^\s()]+)\s*(?:\((?P<args>.*)\))?\s*", re.DOTALL)
+
+
+@attrs.frozen
+class ComponentSpec:
+    """A component name plus keyword parameters."""
+
+    name: str
+    params: Mapping[str, Any] = attrs.field(factory=dict, converter=dict)
+
+    def __str__(self) -> str:
+        if not self.params:
+            return self.name
+        args = ", ".join(f"{key}={value!r}" for key, value in self.params.items())
+        return f"{self.name}({args})"
+
+
+def _literal(node: ast.expr, key: str, text: str) -> Any:
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        raise SpecError(
+            f"spec {text!r}: value of {key!r} is not a Python literal "
+            f"(numbers, strings, True/False/None, lists, tuples, dicts)"
+        ) from None
+
+
+def _parse_text(text: str) -> ComponentSpec:
+    match = _SPEC_PATTERN.fullmatch(text)
+    if not match or not NAME_PATTERN.fullmatch(match["name"]):
+        raise SpecError(f"spec {text!r}: expected NAME or NAME(key=value, ...)")
+    name, args = match["name"], match["args"]
+    if args is None or not args.strip():
+        return ComponentSpec(name)
+    try:
+        call = ast.parse(f"f({args})", mode="eval").body
+    except SyntaxError:
+        raise SpecError(f"spec {text!r}: cannot parse the parameters; expected key=value, ...") from None
+    if not isinstance(call, ast.Call) or call.args or any(k.arg is None for k in call.keywords):
+        raise SpecError(f"spec {text!r}: parameters must be given as key=value")
+    params = {}
+    for keyword in call.keywords:
+        if keyword.arg in params:
+            raise SpecError(f"spec {text!r}: parameter {keyword.arg!r} given twice")
+        params[keyword.arg] = _literal(keyword.value, keyword.arg, text)
+    return ComponentSpec(name, params)
+
+
+def parse_spec(value: str | Mapping[str, Any] | ComponentSpec, *, where: str = "spec") -> ComponentSpec:
+    """Read any of the three spellings; ``where`` names the key path in errors."""
+    if isinstance(value, ComponentSpec):
+        return value
+    if isinstance(value, str):
+        try:
+            return _parse_text(value)
+        except SpecError as exc:
+            raise SpecError(f"{where}: {exc}") from None
+    if isinstance(value, Mapping):
+        if "name" not in value:
+            raise SpecError(f"{where}: a component table needs a 'name' key, got keys {sorted(value)}")
+        name = value["name"]
+        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+            raise SpecError(f"{where}.name: expected a component name, got {name!r}")
+        return ComponentSpec(name, {k: v for k, v in value.items() if k != "name"})
+    raise SpecError(f"{where}: expected a component spec (string or table), got {type(value).__name__}")

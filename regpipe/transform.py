@@ -1,0 +1,142 @@
+"""RigidTransform: a validated 4 x 4 rotation-plus-translation matrix.
+
+Conversions to and from rotation vectors and quaternions go through
+scipy.spatial.transform.Rotation.  Quaternions are (x, y, z, w), scalar last,
+as scipy and bun.conf write them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import attrs
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from regpipe.errors import InputError
+
+#: Largest deviation from orthonormality accepted in a rotation block.
+ORTHONORMAL_TOL = 1e-6
+
+
+def _rigid_matrix(value) -> np.ndarray:
+    try:
+        matrix = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"transform: cannot be read as a 4 x 4 matrix ({exc})") from None
+    if matrix.shape != (4, 4):
+        raise InputError(f"transform: expected a 4 x 4 matrix, got shape {matrix.shape}")
+    if not np.isfinite(matrix).all():
+        raise InputError("transform: matrix has non-finite entries")
+    if not np.allclose(matrix[3], (0.0, 0.0, 0.0, 1.0), rtol=0.0, atol=1e-9):
+        raise InputError(f"transform: last row must be 0 0 0 1, got {matrix[3].tolist()}")
+    rotation = matrix[:3, :3]
+    deviation = np.abs(rotation.T @ rotation - np.eye(3)).max()
+    if deviation > ORTHONORMAL_TOL:
+        raise InputError(
+            f"transform: rotation block is not orthonormal (max |R^T R - I| = {deviation:.3g}; "
+            "scale and shear are not rigid)"
+        )
+    if np.linalg.det(rotation) < 0:
+        raise InputError("transform: rotation block has determinant -1 (a reflection, not a rotation)")
+    matrix[3] = (0.0, 0.0, 0.0, 1.0)
+    matrix.setflags(write=False)
+    return matrix
+
+
+@attrs.frozen(eq=False, repr=False)
+class RigidTransform:
+    """A proper rigid motion x -> R x + t, stored as a read-only 4 x 4 matrix."""
+
+    matrix: np.ndarray = attrs.field(converter=_rigid_matrix)
+
+    # construction -----------------------------------------------------------
+    @classmethod
+    def identity(cls) -> RigidTransform:
+        return cls(np.eye(4))
+
+    @classmethod
+    def from_rotation_translation(cls, rotation, translation=(0.0, 0.0, 0.0)) -> RigidTransform:
+        matrix = np.eye(4)
+        matrix[:3, :3] = rotation
+        matrix[:3, 3] = translation
+        return cls(matrix)
+
+    @classmethod
+    def from_rotvec(cls, rotvec, translation=(0.0, 0.0, 0.0), *, degrees: bool = False) -> RigidTransform:
+        rotation = Rotation.from_rotvec(np.asarray(rotvec, dtype=float), degrees=degrees)
+        return cls.from_rotation_translation(rotation.as_matrix(), translation)
+
+    @classmethod
+    def from_quaternion(cls, quaternion_xyzw, translation=(0.0, 0.0, 0.0)) -> RigidTransform:
+        quaternion = np.asarray(quaternion_xyzw, dtype=float)
+        if quaternion.shape != (4,) or not np.isfinite(quaternion).all() or not np.linalg.norm(quaternion) > 0:
+            raise InputError(f"quaternion: expected 4 finite numbers, not all zero, got {quaternion.tolist()}")
+        return cls.from_rotation_translation(Rotation.from_quat(quaternion).as_matrix(), translation)
+
+    @classmethod
+    def load(cls, path: str | Path) -> RigidTransform:
+        """Read a 4 x 4 matrix from a text file, as numpy.savetxt writes it."""
+        path = Path(path)
+        try:
+            matrix = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read transform file ({exc.strerror or exc})") from None
+        except ValueError as exc:
+            raise InputError(f"{path}: not a 4 x 4 matrix of numbers ({exc})") from None
+        try:
+            return cls(matrix)
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
+
+    def save(self, path: str | Path) -> None:
+        np.savetxt(path, self.matrix, fmt="%.17g")
+
+    # parts and conversions --------------------------------------------------
+    @property
+    def rotation(self) -> np.ndarray:
+        return self.matrix[:3, :3]
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self.matrix[:3, 3]
+
+    def as_rotvec(self, *, degrees: bool = False) -> np.ndarray:
+        return Rotation.from_matrix(self.rotation).as_rotvec(degrees=degrees)
+
+    def as_quaternion(self) -> np.ndarray:
+        """Unit quaternion (x, y, z, w)."""
+        return Rotation.from_matrix(self.rotation).as_quat()
+
+    @property
+    def angle_deg(self) -> float:
+        """Rotation angle in degrees, in [0, 180]."""
+        return float(Rotation.from_matrix(self.rotation).magnitude() * 180.0 / np.pi)
+
+    # algebra ----------------------------------------------------------------
+    def __matmul__(self, other: RigidTransform) -> RigidTransform:
+        """Composition: ``(a @ b).apply(x) == a.apply(b.apply(x))``."""
+        if not isinstance(other, RigidTransform):
+            return NotImplemented
+        return RigidTransform(self.matrix @ other.matrix)
+
+    def compose(self, other: RigidTransform) -> RigidTransform:
+        return self @ other
+
+    def inverse(self) -> RigidTransform:
+        matrix = np.eye(4)
+        matrix[:3, :3] = self.rotation.T
+        matrix[:3, 3] = -self.rotation.T @ self.translation
+        return RigidTransform(matrix)
+
+    def apply(self, points) -> np.ndarray:
+        """Move N x 3 points (or one 3-vector); returns a new array."""
+        points = np.asarray(points, dtype=np.float64)
+        return points @ self.rotation.T + self.translation
+
+    def __repr__(self) -> str:
+        t = ", ".join(f"{v:.6g}" for v in self.translation)
+        return f"RigidTransform(angle={self.angle_deg:.6g} deg, translation=[{t}])"
+
+    def tolist(self) -> list[list[float]]:
+        return self.matrix.tolist()

@@ -87,8 +87,9 @@ def params_of(factory: Callable[..., Any]) -> tuple[Param, ...]:
     docs: dict[str, str] = {}
     if attrs.has(factory):
         docs = {f.name: f.metadata.get("doc", "") for f in attrs.fields(factory)}
+    annotated = factory.__init__ if inspect.isclass(factory) and not attrs.has(factory) else factory
     try:
-        hints = typing.get_type_hints(factory)
+        hints = typing.get_type_hints(annotated)
     except Exception:  # unresolvable annotations: skip type checks, keep the names
         hints = {}
     params = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,8 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
         raise InputError(f"{path}: is a directory, not a file")
     if not path.exists():
         raise InputError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: the file is empty")
     try:
         if suffix == ".ply":
             return _read_ply(path)
@@ -75,16 +78,25 @@ def _read_text(path: Path) -> PointCloud:
     with open(path, encoding="utf-8", errors="strict") as stream:
         first = stream.readline()
     delimiter = "," if "," in first else None
-    skip = 0
+    # a header row such as "x,y,z" has no number in it; "1 2 abc" is a bad data line, not a header
+    skip = 1 if first.split() and not any(_is_number(v) for v in first.replace(",", " ").split()) else 0
     try:
-        [float(v) for v in first.replace(",", " ").split()]
-    except ValueError:
-        skip = 1  # a header row such as "x,y,z"
-    try:
-        data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64)
     except ValueError as exc:
         raise InputError(f"{path}: bad line ({_one_line(exc)})") from None
+    if not data.size:
+        raise InputError(f"{path}: the file holds no points")
     return _from_columns(data, path)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _from_columns(data: np.ndarray, path: Path) -> PointCloud:

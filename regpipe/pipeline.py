@@ -137,9 +137,9 @@ class Pipeline:
             )
         error = history_errors = None
         if ground_truth is not None:
-            diagonal = target.diagonal
-            error = pose_error(result.transform, ground_truth, diagonal)
-            history_errors = tuple(pose_error(h.transform, ground_truth, diagonal) for h in result.history)
+            scale, centre = target.diagonal, source.points.mean(axis=0)
+            error = pose_error(result.transform, ground_truth, scale, centre)
+            history_errors = tuple(pose_error(h.transform, ground_truth, scale, centre) for h in result.history)
         return RunReport(
             result=result,
             timings=Timings(t1 - t0, t2 - t1, t3 - t2, t3 - t0),

@@ -11,7 +11,7 @@ import attrs
 import numpy as np
 
 #: Reasons a registrar reports in RegistrationResult.stop_reason.
-CONVERGED_REASONS = frozenset({"relative-change", "small-increment"})
+CONVERGED_REASONS = frozenset({"relative-change", "small-motion"})
 
 
 @attrs.frozen
@@ -21,8 +21,7 @@ class State:
     iteration: int
     rmse: float
     fitness: float
-    increment_rotation_rad: float = 0.0
-    increment_translation: float = 0.0
+    motion: float = 0.0  # RMS displacement of the source points by the last update
 
 
 @attrs.frozen
@@ -41,16 +40,13 @@ class RelativeChange:
 
 
 @attrs.frozen
-class SmallIncrement:
-    """Stop when the last update moved less than the given rotation and translation."""
+class SmallMotion:
+    """Stop when the last update moved the source points by less than ``threshold`` (RMS)."""
 
-    rotation_rad: float
-    translation: float
+    threshold: float
 
     def __call__(self, previous: State, current: State) -> str | None:
-        if current.increment_rotation_rad <= self.rotation_rad and current.increment_translation <= self.translation:
-            return "small-increment"
-        return None
+        return "small-motion" if current.motion <= self.threshold else None
 
 
 @attrs.frozen
@@ -63,8 +59,13 @@ class MaxIterations:
         return "max-iterations" if current.iteration >= self.count else None
 
 
-def rotation_angle(rotation: np.ndarray) -> float:
-    """Angle in radians of a rotation matrix, accurate near zero."""
-    # sin from the skew part, cos from the trace: atan2 keeps precision at both ends.
-    skew = np.array([rotation[2, 1] - rotation[1, 2], rotation[0, 2] - rotation[2, 0], rotation[1, 0] - rotation[0, 1]])
-    return float(np.arctan2(0.5 * np.linalg.norm(skew), 0.5 * (np.trace(rotation) - 1.0)))
+def rms_motion(rotation: np.ndarray, translation: np.ndarray, points: np.ndarray) -> float:
+    """RMS of |R p + t - p| over the points, from their mean and covariance (no N x 3 temporaries).
+
+    Independent of where the origin is, unlike the size of ``t`` itself.
+    """
+    a = rotation - np.eye(3)
+    mean = points.mean(axis=0)
+    covariance = np.cov(points, rowvar=False, bias=True) if len(points) > 1 else np.zeros((3, 3))
+    squared = np.sum((a @ mean + translation) ** 2) + np.trace(a @ covariance @ a.T)
+    return float(np.sqrt(max(squared, 0.0)))

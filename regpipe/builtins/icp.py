@@ -9,7 +9,7 @@ import numpy as np
 
 from regpipe.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.builtins._validators import at_least_one, non_negative, positive
-from regpipe.builtins.convergence import CONVERGED_REASONS, MaxIterations, RelativeChange, SmallIncrement, State, rotation_angle
+from regpipe.builtins.convergence import CONVERGED_REASONS, MaxIterations, RelativeChange, SmallMotion, State, rms_motion
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError
@@ -24,8 +24,8 @@ class PointToPointICP:
     """Point-to-point ICP: nearest-neighbour pairs, distance rejection, closed-form SVD update.
 
     Stops at the first of: rmse and fitness change by less than their relative
-    tolerances; the update is smaller than ``min_rotation_deg`` and
-    ``min_translation_rel`` (times the target diagonal); ``max_iterations``;
+    tolerances; an update moves the source points by less than
+    ``min_motion_rel`` times the target diagonal (RMS); ``max_iterations``;
     fewer than 3 correspondences or collinear ones (not converged).
     """
 
@@ -37,11 +37,10 @@ class PointToPointICP:
     relative_fitness: float = attrs.field(
         default=1e-6, validator=non_negative, metadata={"doc": "fitness change to stop"}
     )
-    min_rotation_deg: float = attrs.field(
-        default=1e-9, validator=non_negative, metadata={"doc": "update rotation to stop"}
-    )
-    min_translation_rel: float = attrs.field(
-        default=1e-12, validator=non_negative, metadata={"doc": "update translation / target diagonal to stop"}
+    min_motion_rel: float = attrs.field(
+        default=1e-9,
+        validator=non_negative,
+        metadata={"doc": "stop when an update moves the points less than this (RMS, x target diagonal)"},
     )
 
     uses_index = True
@@ -61,13 +60,13 @@ class PointToPointICP:
         src, dst = source.points, target.points
         checks = (
             RelativeChange(self.relative_rmse, self.relative_fitness),
-            SmallIncrement(np.deg2rad(self.min_rotation_deg), self.min_translation_rel * target.diagonal),
+            SmallMotion(self.min_motion_rel * target.diagonal),
             MaxIterations(self.max_iterations),
         )
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
         history: list[IterationRecord] = []
 
-        def measure(iteration: int, increment: tuple[float, float] = (0.0, 0.0)) -> tuple[State, np.ndarray, np.ndarray]:
+        def measure(iteration: int, motion: float = 0.0) -> tuple[State, np.ndarray, np.ndarray]:
             moved = src @ rotation.T + translation
             distances, indices = index.query(moved, self.max_correspondence_distance)
             valid = indices >= 0
@@ -76,7 +75,7 @@ class PointToPointICP:
             fitness = count / len(src)
             transform = RigidTransform.from_rotation_translation(rotation, translation)
             history.append(IterationRecord(iteration, time.perf_counter() - start, rmse, fitness, count, transform))
-            return State(iteration, rmse, fitness, *increment), moved[valid], dst[indices[valid]]
+            return State(iteration, rmse, fitness, motion), moved[valid], dst[indices[valid]]
 
         state, paired_src, paired_dst = measure(0)
         stop_reason = None
@@ -89,9 +88,7 @@ class PointToPointICP:
                 break
             rotation, translation = step_r @ rotation, step_r @ translation + step_t
             previous = state
-            state, paired_src, paired_dst = measure(
-                previous.iteration + 1, (rotation_angle(step_r), float(np.linalg.norm(step_t)))
-            )
+            state, paired_src, paired_dst = measure(previous.iteration + 1, rms_motion(step_r, step_t, paired_src))
             for check in checks:
                 stop_reason = check(previous, state)
                 if stop_reason:

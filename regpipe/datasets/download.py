@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import http.client
 import os
 import shutil
 import tarfile
@@ -96,7 +97,7 @@ def _download(url: str, path: Path, *, progress: bool, timeout: float) -> None:
                 raise DatasetError(f"{url}: download ended after {out.tell()} of {total} bytes")
     except DatasetError:
         raise
-    except (urllib.error.URLError, OSError, ValueError) as exc:
+    except (urllib.error.URLError, http.client.HTTPException, OSError, ValueError) as exc:
         reason = getattr(exc, "reason", None) or exc
         raise DatasetError(f"{url}: download failed ({reason})") from None
 

@@ -1,0 +1,5 @@
+import sys
+
+from regpipe.cli import main
+
+sys.exit(main())

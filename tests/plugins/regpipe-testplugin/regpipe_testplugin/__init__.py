@@ -1,0 +1,1 @@
+"""A test-only plugin distribution for regpipe's plugin-discovery tests."""

@@ -1,0 +1,37 @@
+"""A working plugin: an every-k-th-point sampler and a component that breaks its protocol."""
+
+import numpy as np
+
+import regpipe
+
+
+class EveryKth:
+    """Keep every k-th point."""
+
+    def __init__(self, k: int = 2):
+        if k < 1:
+            raise ValueError("k must be >= 1")
+        self.k = k
+
+    def sample(self, cloud, rng):
+        return cloud.select(np.arange(0, len(cloud), self.k))
+
+
+class NotASampler:
+    """Has no sample() method: creating it must fail with a PluginError."""
+
+
+class WrongOutput:
+    """Returns an array instead of a PointCloud."""
+
+    def sample(self, cloud, rng):
+        return cloud.points
+
+
+@regpipe.hookimpl
+def regpipe_components():
+    return [
+        regpipe.Component("sampler", "every-kth", EveryKth),
+        regpipe.Component("sampler", "not-a-sampler", NotASampler),
+        regpipe.Component("sampler", "wrong-output", WrongOutput),
+    ]

@@ -1,0 +1,396 @@
+"""Behaviour of regpipe.io.read_cloud / write_ply: round trips, formats, and error paths."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import plyfile
+import pytest
+
+import regpipe
+from regpipe import InputError, PointCloud, read_cloud, write_ply
+
+BUNNY_POINTS = 35947
+BUNNY_FACES = 69451
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def cloud(rng):
+    points = rng.normal(size=(50, 3))
+    normals = rng.normal(size=(50, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    faces = rng.integers(0, 50, size=(20, 3))
+    return PointCloud(points, normals=normals, faces=faces)
+
+
+def assert_error(path, *fragments):
+    """read_cloud(path) raises InputError whose message names the path and contains each fragment."""
+    with pytest.raises(InputError) as info:
+        read_cloud(path)
+    message = str(info.value)
+    assert str(path) in message
+    for fragment in fragments:
+        assert fragment in message, f"{fragment!r} not in {message!r}"
+    return message
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("binary", [True, False], ids=["binary", "ascii"])
+def test_ply_round_trip_points_only(tmp_path, rng, binary):
+    original = PointCloud(rng.normal(size=(40, 3)) * 1e3)
+    path = tmp_path / "cloud.ply"
+    write_ply(path, original, binary=binary)
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, original.points)
+    assert back.points.dtype == np.float64
+    assert back.normals is None
+    assert back.faces is None
+
+
+@pytest.mark.parametrize("binary", [True, False], ids=["binary", "ascii"])
+def test_ply_round_trip_normals_and_faces(tmp_path, cloud, binary):
+    path = tmp_path / "cloud.ply"
+    write_ply(path, cloud, binary=binary)
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, cloud.points)
+    np.testing.assert_array_equal(back.normals, cloud.normals)
+    np.testing.assert_array_equal(back.faces, cloud.faces)
+    assert back.faces.dtype == np.int64
+
+
+@pytest.mark.parametrize("binary", [True, False], ids=["binary", "ascii"])
+def test_write_ply_format_is_as_requested(tmp_path, cloud, binary):
+    path = tmp_path / "cloud.ply"
+    write_ply(path, cloud, binary=binary)
+    header = path.read_bytes()[:200]
+    expected = b"format binary_" if binary else b"format ascii 1.0"
+    assert expected in header
+    ply = plyfile.PlyData.read(str(path))
+    assert ply["vertex"].count == len(cloud)
+    assert ply["face"].count == len(cloud.faces)
+
+
+def test_ply_round_trip_normals_without_faces(tmp_path, cloud):
+    original = PointCloud(cloud.points, normals=cloud.normals)
+    path = tmp_path / "n.ply"
+    write_ply(path, original)
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.normals, original.normals)
+    assert back.faces is None
+
+
+def test_read_accepts_str_path_and_uppercase_suffix(tmp_path, cloud):
+    path = tmp_path / "CLOUD.PLY"
+    write_ply(path, cloud)
+    back = read_cloud(str(path))
+    np.testing.assert_array_equal(back.points, cloud.points)
+
+
+def test_write_ply_into_missing_folder_raises_input_error(tmp_path, cloud):
+    path = tmp_path / "no" / "such" / "folder" / "cloud.ply"
+    with pytest.raises(InputError) as info:
+        write_ply(path, cloud)
+    assert str(path) in str(info.value)
+    assert "cannot write" in str(info.value)
+
+
+# --------------------------------------------------------------------------- bundled data
+
+
+def test_read_bundled_bunny_mesh():
+    bunny = read_cloud(regpipe.datasets.path("stanford-bunny"))
+    assert bunny.points.shape == (BUNNY_POINTS, 3)
+    assert bunny.faces.shape == (BUNNY_FACES, 3)
+    assert bunny.normals is None
+    assert bunny.faces.min() >= 0 and bunny.faces.max() < BUNNY_POINTS
+    # the Bunny is about 15 cm across, in metres
+    assert 0.1 < bunny.diagonal < 0.5
+
+
+def test_read_bundled_scan():
+    scan = read_cloud(regpipe.datasets.path("stanford-bunny-scans/bun045"))
+    assert scan.points.shape == (40097, 3)
+    assert scan.faces is None
+    assert np.isfinite(scan.points).all()
+
+
+# --------------------------------------------------------------------------- text and npy
+
+
+def test_xyz_space_separated(tmp_path, rng):
+    points = rng.normal(size=(30, 3))
+    path = tmp_path / "cloud.xyz"
+    np.savetxt(path, points, fmt="%.17g")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, points)
+    assert back.normals is None
+
+
+def test_xyz_literal_content(tmp_path):
+    path = tmp_path / "cloud.txt"
+    path.write_text("1 2 3\n4.5 -5 6e-3\n")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, [[1, 2, 3], [4.5, -5, 6e-3]])
+
+
+def test_csv_with_header(tmp_path):
+    path = tmp_path / "cloud.csv"
+    path.write_text("x,y,z\n1,2,3\n4,5,6\n7.25,8,-9\n")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, [[1, 2, 3], [4, 5, 6], [7.25, 8, -9]])
+
+
+def test_csv_without_header_keeps_first_row(tmp_path):
+    path = tmp_path / "cloud.csv"
+    path.write_text("1,2,3\n4,5,6\n")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_six_column_text_gives_normals(tmp_path, cloud):
+    data = np.hstack([cloud.points, cloud.normals])
+    path = tmp_path / "cloud.xyz"
+    np.savetxt(path, data, fmt="%.17g")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, cloud.points)
+    np.testing.assert_array_equal(back.normals, cloud.normals)
+
+
+def test_single_line_text(tmp_path):
+    path = tmp_path / "one.xyz"
+    path.write_text("1 2 3\n")
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, [[1, 2, 3]])
+
+
+def test_npy_three_columns(tmp_path, rng):
+    points = rng.normal(size=(25, 3))
+    path = tmp_path / "cloud.npy"
+    np.save(path, points)
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, points)
+    assert back.normals is None
+
+
+def test_npy_six_columns(tmp_path, cloud):
+    path = tmp_path / "cloud.npy"
+    np.save(path, np.hstack([cloud.points, cloud.normals]))
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, cloud.points)
+    np.testing.assert_array_equal(back.normals, cloud.normals)
+
+
+def test_npy_float32_is_widened(tmp_path, rng):
+    points = rng.normal(size=(10, 3)).astype(np.float32)
+    path = tmp_path / "cloud.npy"
+    np.save(path, points)
+    back = read_cloud(path)
+    assert back.points.dtype == np.float64
+    np.testing.assert_array_equal(back.points, points.astype(np.float64))
+
+
+# --------------------------------------------------------------------------- error paths
+
+
+def test_missing_file(tmp_path):
+    assert_error(tmp_path / "nope.ply", "no such file")
+
+
+def test_directory(tmp_path):
+    folder = tmp_path / "folder.ply"
+    folder.mkdir()
+    assert_error(folder, "is a directory")
+
+
+def test_unknown_suffix(tmp_path):
+    path = tmp_path / "cloud.obj"
+    path.write_text("1 2 3\n")
+    message = assert_error(path, "unknown cloud format", ".obj")
+    assert ".ply" in message  # lists the known formats
+
+
+def test_no_suffix(tmp_path):
+    path = tmp_path / "cloud"
+    path.write_text("1 2 3\n")
+    assert_error(path, "unknown cloud format", "no suffix")
+
+
+def test_text_bad_line(tmp_path):
+    path = tmp_path / "bad.xyz"
+    path.write_text("1 2 3\n4 5 6\n1 2 abc\n")
+    assert_error(path, "bad line", "abc")
+
+
+def test_text_bad_first_line_is_not_taken_for_a_header(tmp_path):
+    # a first line with numbers in it is data; silently skipping it would lose a point
+    path = tmp_path / "bad.xyz"
+    path.write_text("1 2 abc\n4 5 6\n")
+    assert_error(path, "bad line", "abc")
+
+
+def test_text_ragged_rows(tmp_path):
+    path = tmp_path / "ragged.xyz"
+    path.write_text("1 2 3\n4 5 6 7\n")
+    assert_error(path, "bad line", "columns")
+
+
+@pytest.mark.parametrize("columns", [2, 4, 5, 7])
+def test_text_wrong_column_count(tmp_path, columns):
+    path = tmp_path / "wide.xyz"
+    np.savetxt(path, np.ones((3, columns)))
+    assert_error(path, "expected 3 columns", f"(3, {columns})")
+
+
+def test_npy_wrong_column_count(tmp_path):
+    path = tmp_path / "wide.npy"
+    np.save(path, np.ones((3, 4)))
+    assert_error(path, "expected 3 columns", "(3, 4)")
+
+
+def test_npy_one_dimensional(tmp_path):
+    path = tmp_path / "flat.npy"
+    np.save(path, np.ones(3))
+    assert_error(path, "expected 3 columns", "(3,)")
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_text_non_finite_coordinate(tmp_path, value):
+    path = tmp_path / "nan.xyz"
+    path.write_text(f"1 2 3\n{value} 5 6\n")
+    assert_error(path, "row 1 is not finite")
+
+
+def test_csv_nan_coordinate(tmp_path):
+    path = tmp_path / "nan.csv"
+    path.write_text("x,y,z\n1,2,3\n4,nan,6\n")
+    assert_error(path, "row 1 is not finite")
+
+
+def test_npy_nan_coordinate(tmp_path):
+    path = tmp_path / "nan.npy"
+    np.save(path, np.array([[0.0, 0.0, 0.0], [0.0, np.nan, 0.0]]))
+    assert_error(path, "row 1 is not finite")
+
+
+def test_npy_pickled_object_array_is_refused_and_not_unpickled(tmp_path):
+    marker = tmp_path / "unpickled-marker"
+
+    class Payload:
+        def __reduce__(self):  # unpickling this calls os.mkdir(marker)
+            return (os.mkdir, (str(marker),))
+
+    array = np.empty((1, 3), dtype=object)
+    array[0, 0] = Payload()
+    array[0, 1:] = 0.0
+    path = tmp_path / "evil.npy"
+    np.save(path, array, allow_pickle=True)
+    assert not marker.exists()
+
+    assert_error(path, "allow_pickle")
+    assert not marker.exists()
+
+    # control: the payload really does act when unpickled, so the check above means something
+    np.load(path, allow_pickle=True)
+    assert marker.exists()
+
+
+def test_npy_strings(tmp_path):
+    path = tmp_path / "strings.npy"
+    np.save(path, np.array([["a", "b", "c"]]))
+    assert_error(path, "expected numbers")
+
+
+def test_ply_without_xyz(tmp_path):
+    vertex = np.zeros(4, dtype=[("u", "f4"), ("v", "f4"), ("w", "f4")])
+    path = tmp_path / "uvw.ply"
+    plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(path))
+    assert_error(path, "lacks properties x, y, z")
+
+
+def test_ply_missing_one_coordinate(tmp_path):
+    vertex = np.zeros(4, dtype=[("x", "f4"), ("y", "f4")])
+    path = tmp_path / "xy.ply"
+    plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(path))
+    assert_error(path, "lacks property z")
+
+
+def test_ply_without_vertex_element(tmp_path):
+    point = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    path = tmp_path / "points.ply"
+    plyfile.PlyData([plyfile.PlyElement.describe(point, "point")]).write(str(path))
+    assert_error(path, "no 'vertex' element")
+
+
+def test_ply_quad_faces_are_refused(tmp_path):
+    vertex = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    face = np.empty(1, dtype=[("vertex_indices", "i4", (4,))])
+    face["vertex_indices"] = [[0, 1, 2, 3]]
+    path = tmp_path / "quad.ply"
+    elements = [plyfile.PlyElement.describe(vertex, "vertex"), plyfile.PlyElement.describe(face, "face")]
+    plyfile.PlyData(elements).write(str(path))
+    assert_error(path, "only triangle faces")
+
+
+def test_ply_face_index_out_of_range(tmp_path):
+    vertex = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    face = np.empty(1, dtype=[("vertex_indices", "i4", (3,))])
+    face["vertex_indices"] = [[0, 1, 3]]
+    path = tmp_path / "badface.ply"
+    elements = [plyfile.PlyElement.describe(vertex, "vertex"), plyfile.PlyElement.describe(face, "face")]
+    plyfile.PlyData(elements).write(str(path))
+    assert_error(path, "faces", "[0, 3)")
+
+
+def test_truncated_binary_ply(tmp_path):
+    data = regpipe.datasets.path("stanford-bunny").read_bytes()
+    path = tmp_path / "half.ply"
+    path.write_bytes(data[: len(data) // 2])
+    assert_error(path, "cannot read", "end-of-file")
+
+
+def test_truncated_ply_header(tmp_path):
+    data = regpipe.datasets.path("stanford-bunny").read_bytes()
+    path = tmp_path / "header.ply"
+    path.write_bytes(data[:60])
+    assert_error(path, "cannot read", "end-of-file")
+
+
+@pytest.mark.parametrize("content", [b"hello, this is not a PLY file\n", bytes(range(256))], ids=["text", "binary"])
+def test_not_a_ply(tmp_path, content):
+    path = tmp_path / "fake.ply"
+    path.write_bytes(content)
+    assert_error(path, "cannot read", "expected 'ply'")
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".xyz", ".csv", ".txt", ".npy"])
+def test_empty_file(tmp_path, suffix):
+    path = tmp_path / f"empty{suffix}"
+    path.write_bytes(b"")
+    assert_error(path, "empty")
+
+
+@pytest.mark.parametrize("content", ["\n\n  \n", "x,y,z\n"], ids=["blank-lines", "header-only"])
+def test_text_without_data_rows(tmp_path, content):
+    path = tmp_path / "nodata.csv"
+    path.write_text(content)
+    assert_error(path, "holds no points")
+
+
+def test_npy_zero_rows(tmp_path):
+    path = tmp_path / "none.npy"
+    np.save(path, np.zeros((0, 3)))
+    assert_error(path, "holds no points")
+
+
+def test_text_not_utf8(tmp_path):
+    path = tmp_path / "latin.xyz"
+    path.write_bytes(b"1 2 3\n\xff\xfe 2 3\n")
+    assert_error(path, "cannot read")

@@ -35,8 +35,9 @@ def assert_error(path, *fragments):
         read_cloud(path)
     message = str(info.value)
     assert str(path) in message
+    rest = message.replace(str(path), "")  # the fragments must come from the explanation, not the file name
     for fragment in fragments:
-        assert fragment in message, f"{fragment!r} not in {message!r}"
+        assert fragment in rest, f"{fragment!r} not in {message!r}"
     return message
 
 
@@ -372,9 +373,9 @@ def test_not_a_ply(tmp_path, content):
 
 @pytest.mark.parametrize("suffix", [".ply", ".xyz", ".csv", ".txt", ".npy"])
 def test_empty_file(tmp_path, suffix):
-    path = tmp_path / f"empty{suffix}"
+    path = tmp_path / f"cloud{suffix}"
     path.write_bytes(b"")
-    assert_error(path, "empty")
+    assert_error(path, "the file is empty")
 
 
 @pytest.mark.parametrize("content", ["\n\n  \n", "x,y,z\n"], ids=["blank-lines", "header-only"])

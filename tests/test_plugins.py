@@ -79,7 +79,8 @@ def test_autoload_can_be_disabled_and_plugins_chosen(testplugin_path, monkeypatc
     assert keys(off) == BUILTINS and not off.broken
     chosen = Registry()
     chosen.load_entry_points(autoload=False, allowed=["testplugin-good"])
-    assert keys(chosen) - BUILTINS == {("sampler", "every-kth"), ("sampler", "not-a-sampler"), ("sampler", "wrong-output")}
+    assert keys(chosen) - BUILTINS == {
+        ("sampler", "every-kth"), ("sampler", "not-a-sampler"), ("sampler", "wrong-output"), ("sampler", "crashes")}
 
 
 def test_unknown_component_lists_the_known_ones():
@@ -153,3 +154,14 @@ def test_cli_runs_a_plugin_component(testplugin_path, tmp_path):
     summary = json.loads(done.stdout)
     assert summary["input_points"] == 35947 and summary["output_points"] == 3595
     assert len(regpipe.read_cloud(out)) == 3595
+
+
+def test_cli_internal_error_exits_1_with_a_hint(testplugin_path, tmp_path):
+    env = {"PYTHONPATH": os.pathsep.join([str(testplugin_path), os.environ.get("PYTHONPATH", "")])}
+    args = ["sample", "dataset:stanford-bunny", "--sampler", "crashes", "--output", str(tmp_path / "x.ply")]
+    done = run_cli(*args, env=env)
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        "regpipe: internal error: ZeroDivisionError: a bug inside the plugin (rerun with --debug for the traceback)"]
+    debug = run_cli("--debug", *args, env=env)
+    assert debug.returncode == 1 and "Traceback" in debug.stderr and "ZeroDivisionError" in debug.stderr

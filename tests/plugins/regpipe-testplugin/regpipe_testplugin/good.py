@@ -28,10 +28,18 @@ class WrongOutput:
         return cloud.points
 
 
+class Crashes:
+    """Fails at run time with an error regpipe does not anticipate."""
+
+    def sample(self, cloud, rng):
+        raise ZeroDivisionError("a bug inside the plugin")
+
+
 @regpipe.hookimpl
 def regpipe_components():
     return [
         regpipe.Component("sampler", "every-kth", EveryKth),
         regpipe.Component("sampler", "not-a-sampler", NotASampler),
         regpipe.Component("sampler", "wrong-output", WrongOutput),
+        regpipe.Component("sampler", "crashes", Crashes),
     ]

@@ -1,0 +1,141 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import regpipe
+from regpipe import RigidTransform
+
+from conftest import moved, run_cli
+
+BUNNY = "dataset:stanford-bunny"
+
+
+@pytest.fixture(scope="module")
+def moved_bunny(tmp_path_factory):
+    """The bunny moved by a known 15 degree transform, and that transform, as files."""
+    folder = tmp_path_factory.mktemp("moved")
+    bunny = regpipe.datasets.load("stanford-bunny")
+    truth = moved(15.0, 0.02, bunny.diagonal)
+    regpipe.write_ply(folder / "moved.ply", bunny.transformed(truth))
+    truth.save(folder / "truth.txt")
+    return folder, truth
+
+
+def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
+    folder, truth = moved_bunny
+    aligned = tmp_path / "aligned.ply"
+    done = run_cli("run", BUNNY, str(folder / "moved.ply"), "--registrar", "icp(max_iterations=100)",
+                   "--ground-truth", str(folder / "truth.txt"), "--output", str(aligned), "--json")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert {"transform", "converged", "iterations", "stop_reason", "fitness", "inlier_rmse", "rotation_error_deg",
+            "translation_error", "translation_error_rel", "timings", "history"} <= set(data)
+    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s"}
+    assert data["rotation_error_deg"] < 1e-4
+    assert data["converged"] is True
+    np.testing.assert_allclose(np.array(data["transform"]), truth.matrix, atol=1e-9)
+    assert len(data["history"]) == data["iterations"] + 1
+    first = data["history"][0]
+    assert set(first) == {"iteration", "elapsed_s", "rmse", "fitness", "correspondences",
+                          "rotation_error_deg", "translation_error"}
+    assert first["rotation_error_deg"] == pytest.approx(15.0)
+    target = regpipe.read_cloud(folder / "moved.ply")
+    np.testing.assert_allclose(regpipe.read_cloud(aligned).points, target.points, atol=1e-9)
+
+
+def test_run_on_bunny_scans_uses_bun_conf():
+    done = run_cli("run", "dataset:stanford-bunny-scans/bun045", "dataset:stanford-bunny-scans/bun000",
+                   "--sampler", "voxel(size=0.003)", "--registrar", "icp(max_correspondence_distance=0.01)",
+                   "--json")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    # ground truth came from bun.conf: the initial error is the scans' 34 degree relative pose
+    assert data["history"][0]["rotation_error_deg"] == pytest.approx(
+        regpipe.datasets.relative_pose("bun045", "bun000").angle_deg)
+    assert data["rotation_error_deg"] < data["history"][0]["rotation_error_deg"]
+
+
+def test_run_without_ground_truth_reports_nulls_and_a_table(moved_bunny):
+    folder, _ = moved_bunny
+    done = run_cli("run", BUNNY, str(folder / "moved.ply"), "--sampler", "random(n=2000)", "--json")
+    data = json.loads(done.stdout)
+    assert data["rotation_error_deg"] is None and data["translation_error_rel"] is None
+    assert "rotation_error_deg" not in data["history"][0]
+    table = run_cli("run", BUNNY, str(folder / "moved.ply"), "--sampler", "random(n=2000)")
+    assert table.returncode == 0 and "stop reason" in table.stdout and "fitness" in table.stdout
+
+
+def test_init_file_is_the_starting_point(moved_bunny):
+    folder, truth = moved_bunny
+    done = run_cli("run", BUNNY, str(folder / "moved.ply"), "--init", str(folder / "truth.txt"),
+                   "--ground-truth", str(folder / "truth.txt"), "--json")
+    data = json.loads(done.stdout)
+    assert data["history"][0]["rotation_error_deg"] < 1e-9
+
+
+def test_sample_writes_the_resampled_cloud(tmp_path):
+    out = tmp_path / "voxel.ply"
+    done = run_cli("sample", BUNNY, "--sampler", "voxel(size=0.005)", "--output", str(out), "--json")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["input_points"] == 35947
+    assert data["output_points"] == len(regpipe.read_cloud(out)) < 35947
+    assert data["elapsed_s"] >= 0
+
+
+def test_datasets_lists_bundled_ones():
+    done = run_cli("datasets", "--json")
+    rows = {r["name"]: r for r in json.loads(done.stdout)}
+    assert rows["stanford-bunny"]["available"] and rows["stanford-bunny"]["points"] == 35947
+    assert len([n for n in rows if n.startswith("stanford-bunny-scans/")]) == 10
+    assert rows["stanford-dragon"]["downloadable"]
+
+
+def test_plugins_lists_builtins_ok():
+    rows = json.loads(run_cli("plugins", "--json").stdout)
+    ok = {(r["kind"], r["name"]) for r in rows if r["status"] == "ok" and r["distribution"] == "regpipe"}
+    assert {("sampler", "identity"), ("sampler", "random"), ("sampler", "voxel"), ("index", "kdtree"),
+            ("index", "brute"), ("registrar", "icp")} <= ok
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", BUNNY, BUNNY, "--index", "kdtre"], "unknown index 'kdtre'; known index names: brute, kdtree"),
+        (["run", BUNNY, BUNNY, "--registrar", "icp(max_iteration=3)"],
+         "has no parameter 'max_iteration'; accepted parameters: max_correspondence_distance"),
+        (["run", BUNNY, BUNNY, "--sampler", "voxel(size=-1.0)"], "'size' must be a finite number > 0"),
+        (["run", BUNNY, BUNNY, "--sampler", "voxel(size=eval('1'))"], "not a Python literal"),
+        (["run", "missing.ply", BUNNY], "missing.ply: no such file"),
+        (["run", "dataset:nope", BUNNY], "unknown dataset 'nope'; known datasets: stanford-bunny"),
+        (["run", BUNNY, BUNNY, "--init", "missing.txt"], "missing.txt"),
+        (["sample", BUNNY, "--sampler", "voxel(size=1.0)"], "--output"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_user_errors_exit_2_with_one_line(args, message, tmp_path):
+    done = run_cli(*args, cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith("regpipe: error: ")
+    assert message in lines[0]
+    assert "Traceback" not in done.stderr
+
+
+def test_non_rigid_transform_file_is_a_user_error(tmp_path):
+    np.savetxt(tmp_path / "scaled.txt", np.diag([2.0, 2.0, 2.0, 1.0]))
+    done = run_cli("run", BUNNY, BUNNY, "--ground-truth", str(tmp_path / "scaled.txt"))
+    assert done.returncode == 2 and "not orthonormal" in done.stderr
+
+
+def test_unwritable_output_is_a_user_error(tmp_path):
+    done = run_cli("sample", BUNNY, "--sampler", "identity", "--output", str(tmp_path))
+    assert done.returncode == 2 and "cannot write" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_console_script_is_installed():
+    script = shutil.which("regpipe")
+    assert script is not None

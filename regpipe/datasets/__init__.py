@@ -116,9 +116,9 @@ def path(name: str, *, download: bool = False, progress: bool = False) -> Path:
     found = locate(dataset)
     if found is None:
         if not download or dataset.download is None:
-            where = f"${DATA_DIR_ENV}/{dataset.path}" if data_dir() else f"a folder named by ${DATA_DIR_ENV}"
-            how = f" or run `regpipe datasets fetch {name}`" if dataset.download else ""
-            raise DatasetError(f"dataset {name!r} is not on this machine: put {dataset.path} in {where}{how}")
+            where = f"under ${DATA_DIR_ENV} ({data_dir()})" if data_dir() else f"under a folder named by ${DATA_DIR_ENV}"
+            how = f", or run `regpipe datasets fetch {name}`" if dataset.download else ""
+            raise DatasetError(f"dataset {name!r} is not on this machine: put {dataset.path} {where}{how}")
         return _fetch(dataset.download, cache_dir() / dataset.path, progress=progress)
     if dataset.sha256 and not found.is_relative_to(BUNDLED) and sha256_of(found) not in dataset.sha256:
         raise DatasetError(f"{found}: sha256 does not match any known copy of {name!r}")

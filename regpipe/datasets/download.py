@@ -117,18 +117,20 @@ def _gunzip(archive: Path, out: Path, url: str) -> None:
 
 
 def _untar_member(archive: Path, member: str, out: Path, url: str) -> None:
+    """Copy one regular-file member out; an archive with any escaping member is refused whole."""
     try:
         with tarfile.open(archive, "r:*") as tar:
-            for info in tar:
+            members = tar.getmembers()
+            for info in members:
                 name = PurePosixPath(info.name)
                 if name.is_absolute() or ".." in name.parts:
                     raise DatasetError(f"{url}: archive member {info.name!r} points outside the archive; refusing it")
-                if str(name) == member or info.name == member:
-                    if not info.isfile():
-                        raise DatasetError(f"{url}: archive member {member!r} is not a regular file")
-                    with tar.extractfile(info) as src, open(out, "wb") as dst:
-                        shutil.copyfileobj(src, dst, CHUNK)
-                    return
+            wanted = [info for info in members if info.name == member or str(PurePosixPath(info.name)) == member]
+            if not wanted:
+                raise DatasetError(f"{url}: archive has no member {member!r}")
+            if not wanted[-1].isfile():
+                raise DatasetError(f"{url}: archive member {member!r} is not a regular file")
+            with tar.extractfile(wanted[-1]) as src, open(out, "wb") as dst:
+                shutil.copyfileobj(src, dst, CHUNK)
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise DatasetError(f"{url}: not a valid tar archive ({exc})") from None
-    raise DatasetError(f"{url}: archive has no member {member!r}")

@@ -46,7 +46,42 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
         raise InputError(f"{path}: cannot read ({_one_line(exc)})") from None
 
 
+_PLY_SIZES = {
+    "char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2, "uint16": 2,
+    "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8,
+    "i1": 1, "u1": 1, "b1": 1, "i2": 2, "u2": 2, "i4": 4, "u4": 4, "f4": 4, "f8": 8,
+}
+_HEADER_LIMIT = 1 << 16
+
+
+def _check_ply_size(path: Path) -> None:
+    """Refuse a header that promises more data than the file can hold, before anything is allocated."""
+    size = path.stat().st_size
+    with open(path, "rb") as stream:
+        head = stream.read(_HEADER_LIMIT)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return  # not for this check to judge: plyfile reports what is wrong
+    body = size - (head.index(b"\n", end) + 1 if b"\n" in head[end:] else end + len(b"end_header"))
+    binary, needed, record, count = False, 0, 0, 0
+    for line in head[:end].decode("ascii", errors="replace").splitlines():
+        words = line.split()
+        if words[:1] == ["format"]:
+            binary = len(words) > 1 and words[1].startswith("binary")
+        elif words[:1] == ["element"] and len(words) == 3 and words[2].isdigit():
+            needed += record
+            count, record = int(words[2]), 0
+        elif words[:1] == ["property"] and len(words) >= 3:
+            # a list needs at least its count byte; an ascii value at least a digit and a separator
+            width = (1 if words[1] == "list" else _PLY_SIZES.get(words[1], 1)) if binary else 2
+            record += count * width
+    needed += record
+    if needed > body:
+        raise InputError(f"{path}: PLY header promises at least {needed} bytes of data, the file holds {body}")
+
+
 def _read_ply(path: Path) -> PointCloud:
+    _check_ply_size(path)
     with open(path, "rb") as stream:
         ply = plyfile.PlyData.read(stream, mmap=False)
     try:

@@ -395,3 +395,30 @@ def test_text_not_utf8(tmp_path):
     path = tmp_path / "latin.xyz"
     path.write_bytes(b"1 2 3\n\xff\xfe 2 3\n")
     assert_error(path, "cannot read")
+
+
+# --------------------------------------------------------------------------- hostile headers
+
+HOSTILE_HEADER = "ply\nformat {fmt} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+
+
+@pytest.mark.parametrize("fmt, body", [("binary_little_endian", b"\0" * 120), ("ascii", b"1 2 3\n")])
+def test_header_promising_far_more_vertices_than_the_file_holds(tmp_path, fmt, body):
+    path = tmp_path / "liar.ply"
+    path.write_bytes(HOSTILE_HEADER.format(fmt=fmt, count=10**11).encode() + body)
+    with pytest.raises(InputError, match=r"liar\.ply: PLY header promises at least \d+ bytes of data, the file holds"):
+        read_cloud(path)
+
+
+def test_binary_big_endian_is_read(tmp_path):
+    path = tmp_path / "big.ply"
+    values = np.array([[1.0, 2.0, 3.0], [-4.5, 0.25, 6.0]], dtype=">f4")
+    path.write_bytes(HOSTILE_HEADER.format(fmt="binary_big_endian", count=2).encode() + values.tobytes())
+    np.testing.assert_array_equal(read_cloud(path).points, values.astype(np.float64))
+
+
+def test_unknown_property_type(tmp_path):
+    path = tmp_path / "odd.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n1\n")
+    with pytest.raises(InputError, match=r"odd\.ply: cannot read .*quaternion"):
+        read_cloud(path)

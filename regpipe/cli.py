@@ -50,6 +50,17 @@ def _parser() -> argparse.ArgumentParser:
     sample.add_argument("--seed", type=int, default=0)
     sample.add_argument("--json", action="store_true")
 
+    bench = sub.add_parser("bench", help="run a comparative sweep from a TOML config (resumable)")
+    bench.add_argument("config", type=Path, help="TOML file (see docs/benchmarks.md)")
+    bench.add_argument("--out", type=Path, required=True, help="results folder; rerunning resumes it")
+    bench.add_argument("--executor", choices=("local", "dask"), default="local")
+    bench.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    bench.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    report = sub.add_parser("report", help="rebuild summary.csv, plots and report.html from DIR/results.jsonl")
+    report.add_argument("dir", type=Path)
+
     run = sub.add_parser("run", help="register SOURCE onto TARGET with one pipeline")
     run.add_argument("source", help="cloud file or dataset:NAME")
     run.add_argument("target", help="cloud file or dataset:NAME")
@@ -80,7 +91,7 @@ def _console():
 
     console = Console()
     if not console.is_terminal:  # pipes and files: wide enough not to fold dataset names
-        console = Console(width=120)
+        console = Console(width=160)
     return console
 
 
@@ -210,6 +221,42 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from regpipe.bench import load_config, run_bench
+    from regpipe.bench.config import check_components
+    from regpipe.bench.executors import DaskExecutor, LocalExecutor
+    from regpipe.bench.report import build_report
+    from regpipe.bench.summary import table
+
+    config = load_config(args.config)
+    check_components(config)
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler needs --executor dask")
+    if args.executor == "dask":
+        executor = DaskExecutor(args.scheduler, args.workers, config.time_limit_s)
+    else:
+        executor = LocalExecutor(args.workers, config.time_limit_s)
+    counts = run_bench(config, args.out, executor, progress=not args.no_progress)
+    rows = build_report(args.out)
+    console = _console()
+    console.print(table(rows))
+    console.print(
+        f"{counts['ok']} ok, {counts['timeout']} timeouts, {counts['error']} errors, {counts['skipped']} already done; "
+        f"results in {args.out}/results.jsonl, summary.csv, report.html"
+    )
+    return 0
+
+
+def cmd_report(args) -> int:
+    from regpipe.bench.report import build_report
+    from regpipe.bench.summary import table
+
+    rows = build_report(args.dir)
+    _console().print(table(rows))
+    print(f"wrote {args.dir}/summary.csv, report.html and the PNGs")
+    return 0
+
+
 def _print_run(report: RunReport) -> None:
     r, t = report.result, report.timings
     rows = [
@@ -233,7 +280,10 @@ def _print_run(report: RunReport) -> None:
         console.print(r.notes)
 
 
-COMMANDS = {"plugins": cmd_plugins, "datasets": cmd_datasets, "sample": cmd_sample, "run": cmd_run}
+COMMANDS = {
+    "plugins": cmd_plugins, "datasets": cmd_datasets, "sample": cmd_sample, "run": cmd_run,
+    "bench": cmd_bench, "report": cmd_report,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,6 +297,9 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"regpipe: error: {_single_line(exc)}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("regpipe: interrupted", file=sys.stderr)
         return 130

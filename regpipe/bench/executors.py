@@ -1,0 +1,164 @@
+"""Where tasks run: a local pool of worker processes, or a Dask cluster.
+
+Both take task payloads (plain JSON data) and call ``on_result`` with one JSON
+record per task, in completion order.  Payloads and records cross process
+boundaries as JSON text, never as pickles.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from multiprocessing.connection import wait
+
+from regpipe.bench.task import failed_record, run_task
+from regpipe.errors import SpecError
+
+OnResult = Callable[[dict], None]
+
+
+def _worker(conn) -> None:
+    # Each task's JSON in, its record's JSON out, until the parent closes the pipe.
+    while True:
+        try:
+            message = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        record = run_task(json.loads(message))
+        conn.send_bytes(json.dumps(record).encode("utf-8"))
+
+
+class _Slot:
+    """One worker process and the task it is running."""
+
+    def __init__(self, context):
+        parent, child = context.Pipe()
+        self.process = context.Process(target=_worker, args=(child,), daemon=True)
+        self.process.start()
+        child.close()
+        self.conn = parent
+        self.payload: dict | None = None
+        self.started = 0.0
+
+    def give(self, payload: dict) -> None:
+        self.payload, self.started = payload, time.perf_counter()
+        self.conn.send_bytes(json.dumps(payload).encode("utf-8"))
+
+    def stop(self) -> None:
+        self.conn.close()
+        self.process.join(timeout=1.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+
+
+class LocalExecutor:
+    """``workers`` processes; a task past ``time_limit_s`` is killed with its worker and recorded as a timeout."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None, time_limit_s: float = 300.0):
+        if workers is not None and workers < 1:
+            raise SpecError(f"--workers must be >= 1, got {workers}")
+        self.workers = workers or max(1, (os.cpu_count() or 1))
+        self.time_limit_s = time_limit_s
+
+    def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
+        pending = deque(payloads)
+        if not pending:
+            return
+        context = multiprocessing.get_context("spawn")  # no fork: worker threads of numpy/numba stay sane
+        slots = [_Slot(context) for _ in range(min(self.workers, len(pending)))]
+        try:
+            while True:
+                for slot in slots:
+                    if slot.payload is None and pending:
+                        slot.give(pending.popleft())
+                busy = [s for s in slots if s.payload is not None]
+                if not busy:
+                    return
+                now = time.perf_counter()
+                timeout = max(0.0, min(s.started + self.time_limit_s - now for s in busy))
+                ready = wait([s.conn for s in busy], timeout=timeout)
+                for i, slot in enumerate(slots):
+                    if slot.payload is None:
+                        continue
+                    if slot.conn in ready:
+                        try:
+                            record = json.loads(slot.conn.recv_bytes())
+                        except (EOFError, OSError):
+                            code = slot.process.exitcode
+                            record = failed_record(slot.payload, "error", f"worker process died (exit code {code})",
+                                                   time.perf_counter() - slot.started)
+                            slot.stop()
+                            slots[i] = slot = _replace(context, slot, record, on_result)
+                            continue
+                        slot.payload = None
+                        on_result(record)
+                    elif time.perf_counter() - slot.started >= self.time_limit_s:
+                        record = failed_record(slot.payload, "timeout", f"over the time limit of {self.time_limit_s:g} s",
+                                               time.perf_counter() - slot.started)
+                        slot.process.kill()
+                        slot.stop()
+                        slots[i] = _replace(context, slot, record, on_result)
+        finally:
+            for slot in slots:
+                slot.stop()
+
+
+def _replace(context, slot: _Slot, record: dict, on_result: OnResult) -> _Slot:
+    on_result(record)
+    return _Slot(context)
+
+
+def _run_json(message: str, time_limit_s: float) -> str:
+    """Dask task body: run in a thread so the limit holds; a late task is abandoned, not awaited."""
+    data = json.loads(message)
+    box: list[dict] = []
+    thread = threading.Thread(target=lambda: box.append(run_task(data)), daemon=True)
+    start = time.perf_counter()
+    thread.start()
+    thread.join(time_limit_s)
+    if not box:
+        return json.dumps(failed_record(data, "timeout", f"over the time limit of {time_limit_s:g} s",
+                                        time.perf_counter() - start))
+    return json.dumps(box[0])
+
+
+class DaskExecutor:
+    """Tasks on a Dask cluster: ``scheduler`` address, or a LocalCluster on 127.0.0.1 when None."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, time_limit_s: float = 300.0):
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise SpecError("--executor dask needs dask.distributed: pip install 'regpipe[dask]'") from None
+        self.scheduler, self.workers, self.time_limit_s = scheduler, workers, time_limit_s
+
+    def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
+        from distributed import Client, LocalCluster, as_completed
+
+        payloads = list(payloads)
+        if not payloads:
+            return
+        cluster = None
+        if self.scheduler is None:
+            cluster = LocalCluster(n_workers=self.workers or max(1, os.cpu_count() or 1), threads_per_worker=1,
+                                   host="127.0.0.1", dashboard_address=None, processes=True)
+        try:
+            with Client(self.scheduler or cluster, timeout="30s") as client:
+                futures = [client.submit(_run_json, json.dumps(p), self.time_limit_s, pure=False) for p in payloads]
+                for future in as_completed(futures):
+                    on_result(json.loads(future.result()))
+        except OSError as exc:
+            raise SpecError(f"cannot reach the Dask scheduler {self.scheduler!r} ({exc})") from None
+        finally:
+            if cluster is not None:
+                cluster.close()

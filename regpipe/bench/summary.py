@@ -1,0 +1,93 @@
+"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = [
+    "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
+    "rotation_error_deg_median", "rotation_error_deg_p90", "translation_error_rel_median",
+    "translation_error_rel_p90", "iterations_median", "time_to_accuracy_s_median",
+    "sample_s_median", "index_build_s_median", "register_s_median", "total_s_median",
+]
+
+
+def _stat(values, q: float) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.percentile(values, q)) if values else None
+
+
+def groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    grouped: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for record in records:
+        grouped[(record["problem"], record["pipeline"])].append(record)
+    return dict(grouped)
+
+
+def summarise(records: list[dict]) -> list[dict]:
+    rows = []
+    for (problem, pipeline), group in groups(records).items():
+        ok = [r for r in group if r["status"] == "ok"]
+        timing = lambda key: _stat([r["timings"].get(key) for r in ok], 50)  # noqa: E731
+        # time to accuracy over the trials that reached it; the success rate tells how many did
+        rows.append({
+            "problem": problem,
+            "pipeline": pipeline,
+            "trials": len(group),
+            "ok": len(ok),
+            "timeouts": sum(r["status"] == "timeout" for r in group),
+            "errors": sum(r["status"] == "error" for r in group),
+            "success_rate": sum(bool(r["success"]) for r in group) / len(group),
+            "rotation_error_deg_median": _stat([r["rotation_error_deg"] for r in ok], 50),
+            "rotation_error_deg_p90": _stat([r["rotation_error_deg"] for r in ok], 90),
+            "translation_error_rel_median": _stat([r["translation_error_rel"] for r in ok], 50),
+            "translation_error_rel_p90": _stat([r["translation_error_rel"] for r in ok], 90),
+            "iterations_median": _stat([r["iterations"] for r in ok], 50),
+            "time_to_accuracy_s_median": _stat([r.get("time_to_accuracy_s") for r in ok], 50),
+            "sample_s_median": timing("sample_s"),
+            "index_build_s_median": timing("index_build_s"),
+            "register_s_median": timing("register_s"),
+            "total_s_median": timing("total_s"),
+        })
+    rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
+    return rows
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as stream:
+        writer = csv.DictWriter(stream, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: "" if row[k] is None else row[k] for k in COLUMNS})
+
+
+def _fmt(value, digits=3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def table(rows: list[dict]):
+    """Terminal table: medians (p90 in summary.csv), stage times as sample/index/register."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title="regpipe bench: medians over trials")
+    for column in ["problem", "pipeline", "success", "rot err deg", "trans err rel", "iters",
+                   "to acc. s", "total s", "sample/index/register s", "timeout/error"]:
+        t.add_column(column, no_wrap=column in ("problem", "pipeline"))
+    for r in rows:
+        t.add_row(
+            escape(r["problem"]), escape(r["pipeline"]), f"{r['success_rate']:.0%} of {r['trials']}",
+            _fmt(r["rotation_error_deg_median"], 2), _fmt(r["translation_error_rel_median"], 2),
+            _fmt(r["iterations_median"]), _fmt(r["time_to_accuracy_s_median"], 2), _fmt(r["total_s_median"], 2),
+            "/".join(_fmt(r[k], 2) for k in ("sample_s_median", "index_build_s_median", "register_s_median")),
+            f"{r['timeouts']}/{r['errors']}",
+        )
+    return t

@@ -1,0 +1,106 @@
+"""Bad input and degenerate geometry end in clear errors or reported stop reasons, never NaN or a traceback."""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import regpipe
+from regpipe import DatasetError, InputError, PluginError, PointCloud, RegpipeError, RigidTransform, SpecError
+from regpipe.metrics import pose_error
+
+from conftest import run_cli
+
+
+def test_every_error_type_shares_one_root():
+    for error in (InputError, SpecError, PluginError, DatasetError):
+        assert issubclass(error, RegpipeError)
+
+
+def register(source, target, spec="icp(max_iterations=100)"):
+    index = regpipe.create("index", "kdtree").build(target.points)
+    return regpipe.create("registrar", spec).register(source, target, RigidTransform.identity(), index)
+
+
+def assert_rigid(result):
+    matrix = result.transform.matrix
+    assert np.isfinite(matrix).all()
+    np.testing.assert_allclose(matrix[:3, :3].T @ matrix[:3, :3], np.eye(3), atol=1e-9)
+
+
+def test_planar_cloud_registers_without_nan():
+    rng = np.random.default_rng(0)
+    plane = PointCloud(np.column_stack([rng.uniform(size=(500, 2)), np.zeros(500)]))
+    moved = plane.transformed(RigidTransform.from_rotvec([0, 0, 0.1], [0.01, 0.02, 0.03]))
+    result = register(plane, moved)
+    assert_rigid(result)
+    assert result.stop_reason in {"relative-change", "small-motion", "max-iterations"}
+
+
+@pytest.mark.parametrize("points", [np.ones((20, 3)), np.outer(np.arange(20.0), [0.0, 0.0, 1.0])])
+def test_degenerate_clouds_stop_with_a_reason(points):
+    cloud = PointCloud(points)
+    result = register(cloud, cloud)
+    assert_rigid(result)
+    assert result.stop_reason == "degenerate-correspondences" and not result.converged
+
+
+bunny_subset = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 20))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.tuples(*[st.floats(-1, 1)] * 3), st.floats(0.5, 10.0), st.tuples(*[st.floats(-1, 1)] * 3),
+       st.floats(0.0, 0.02))
+def test_rigid_motions_of_an_exact_copy_are_recovered(axis, angle, direction, shift):
+    axis, direction = np.array(axis), np.array(direction)
+    if np.linalg.norm(axis) < 1e-3 or np.linalg.norm(direction) < 1e-3:
+        return
+    truth = RigidTransform.from_rotvec(axis / np.linalg.norm(axis) * np.deg2rad(angle),
+                                       shift * bunny_subset.diagonal * direction / np.linalg.norm(direction))
+    result = register(bunny_subset, bunny_subset.transformed(truth))
+    assert pose_error(result.transform, truth, bunny_subset.diagonal).rotation_deg < 1e-6
+
+
+def test_degenerate_cloud_through_the_cli_is_reported_not_crashed(tmp_path):
+    np.savetxt(tmp_path / "same.xyz", np.ones((10, 3)))
+    done = run_cli("run", str(tmp_path / "same.xyz"), str(tmp_path / "same.xyz"), "--json")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["stop_reason"] == "degenerate-correspondences" and data["converged"] is False
+    assert np.isfinite(np.array(data["transform"])).all()
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("1 2 3\nnan 2 3\n", "row 1 is not finite"),
+        ("1 2 3\n4 5\n", "bad line"),
+        ("", "empty"),
+    ],
+)
+def test_bad_cloud_files_exit_2(tmp_path, content, message):
+    (tmp_path / "bad.xyz").write_text(content)
+    done = run_cli("run", str(tmp_path / "bad.xyz"), "dataset:stanford-bunny")
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1 and message in done.stderr and "bad.xyz" in done.stderr
+
+
+def test_too_few_points_for_icp_exit_2(tmp_path):
+    np.savetxt(tmp_path / "two.xyz", np.eye(3)[:2])
+    done = run_cli("run", str(tmp_path / "two.xyz"), "dataset:stanford-bunny")
+    assert done.returncode == 2 and "at least 3 points" in done.stderr
+
+
+def test_far_from_origin_bunny_through_the_pipeline():
+    bunny = regpipe.datasets.load("stanford-bunny")
+    offset = RigidTransform.from_rotvec([0, 0, 0], [1e6, 1e6, 1e6])
+    far = bunny.transformed(offset)
+    truth_near = RigidTransform.from_rotvec(np.deg2rad(15) * np.array([0.6, 0.8, 0.0]), [0.005, 0.0, 0.0])
+    near = regpipe.Pipeline(registrar="icp(max_iterations=100)").run(
+        bunny, bunny.transformed(truth_near), ground_truth=truth_near)
+    truth_far = offset @ truth_near @ offset.inverse()
+    away = regpipe.Pipeline(registrar="icp(max_iterations=100)").run(
+        far, far.transformed(truth_far), ground_truth=truth_far)
+    assert near.error.rotation_deg < 1e-6 and away.error.rotation_deg < 1e-6
+    assert away.error.translation_rel < 1e-6  # limited by float64 resolution at 1e6, not by the method

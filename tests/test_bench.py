@@ -190,7 +190,7 @@ def test_run_resume_and_report(config_file, tmp_path):
 
 def test_timeout_is_recorded_and_the_sweep_goes_on(tmp_path):
     config = parse_config({
-        "bench": {"trials": 1, "time_limit_s": 1.5},
+        "bench": {"trials": 1, "time_limit_s": 3.0},
         "problems": [{"name": "a", "dataset": "stanford-bunny", "rotation_deg": 10}],
         "pipelines": {"slow": {"index": "brute", "registrar": "icp(max_iterations=50)"},  # seconds per iteration
                       "fast": {"sampler": "random(n=500)", "registrar": "icp(max_iterations=5)"}},

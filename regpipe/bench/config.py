@@ -128,6 +128,7 @@ class Synthetic:
     outliers: float = 0.0
     overlap: float = 1.0
     density_gradient: float = 0.0
+    base_sampler: str | None = None  # applied once to the dataset (seed 0), e.g. surface sampling of a mesh
     type: str = "synthetic"
 
 
@@ -174,6 +175,11 @@ def _name(value: str) -> str | None:
     return None if value and all(c.isalnum() or c in "-_./" for c in value) else "use letters, digits and - _ . /"
 
 
+def _base_sampler(table: _Table) -> str | None:
+    value = table.get("base_sampler", (str, Mapping), None)
+    return None if value is None else str(parse_spec(value, where=f"{table.path}.base_sampler"))
+
+
 def _problems(raw: Any) -> list:
     if not isinstance(raw, list) or not raw:
         raise SpecError("problems: expected a non-empty array of tables ([[problems]])")
@@ -194,6 +200,7 @@ def _problems(raw: Any) -> list:
                 overlap=table.get("overlap", float, 1.0, _open_fraction),
                 density_gradient=table.get("density_gradient", float, 0.0,
                                            lambda v: None if 0 <= v < 1 else "must lie in [0, 1)"),
+                base_sampler=_base_sampler(table),
             ))
         else:
             pairs = table.get("pairs", list)
@@ -280,6 +287,12 @@ def check_components(config: BenchConfig, registry=None) -> None:
     from regpipe.registry import default_registry
 
     registry = registry or default_registry()
+    for i, problem in enumerate(config.problems):
+        if getattr(problem, "base_sampler", None) is not None:
+            try:
+                registry.create("sampler", problem.base_sampler, where=f"problems[{i}].base_sampler")
+            except SpecError as exc:
+                raise SpecError(f"{config.source}: {exc}" if config.source else str(exc)) from None
     for pipeline in config.pipelines:
         for kind, key in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
                           ("registrar", "registrar")):

@@ -22,8 +22,16 @@ from regpipe.errors import SpecError
 OnResult = Callable[[dict], None]
 
 
+READY = b"ready"
+
+
 def _worker(conn) -> None:
-    # Each task's JSON in, its record's JSON out, until the parent closes the pipe.
+    # Say when imports are done (so start-up does not count against a task's limit), then:
+    # each task's JSON in, its record's JSON out, until the parent closes the pipe.
+    from regpipe.registry import default_registry
+
+    default_registry()  # plugin imports are start-up, not task time
+    conn.send_bytes(READY)
     while True:
         try:
             message = conn.recv_bytes()
@@ -44,8 +52,16 @@ class _Slot:
         self.conn = parent
         self.payload: dict | None = None
         self.started = 0.0
+        self.ready = False
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        if not self.ready:
+            if not self.conn.poll(timeout) or self.conn.recv_bytes() != READY:
+                raise RuntimeError(f"a bench worker did not start within {timeout:g} s")
+            self.ready = True
 
     def give(self, payload: dict) -> None:
+        self.wait_ready()
         self.payload, self.started = payload, time.perf_counter()
         self.conn.send_bytes(json.dumps(payload).encode("utf-8"))
 

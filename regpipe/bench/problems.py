@@ -36,11 +36,18 @@ class Problem:
 
 
 @functools.lru_cache(maxsize=8)
-def load_cloud(name_or_path: str) -> PointCloud:
-    """A dataset name from the registry, or a file path."""
+def load_cloud(name_or_path: str, base_sampler: str | None = None) -> PointCloud:
+    """A dataset name from the registry, or a file path; optionally resampled once (seed 0, same for all trials)."""
     if name_or_path in datasets.DATASETS:
-        return datasets.load(name_or_path)
-    return read_cloud(Path(name_or_path))
+        cloud = datasets.load(name_or_path)
+    else:
+        cloud = read_cloud(Path(name_or_path))
+    if base_sampler is not None:
+        from regpipe.registry import default_registry
+
+        sampler = default_registry().create("sampler", base_sampler, where="base_sampler")
+        cloud = sampler.sample(cloud, np.random.default_rng(0))
+    return cloud
 
 
 def random_motion(rng: np.random.Generator, angle_range, translation_range, scale: float, centre) -> RigidTransform:
@@ -82,7 +89,7 @@ def _degrade(cloud: PointCloud, problem: Synthetic, rng: np.random.Generator) ->
 
 
 def make_synthetic(problem: Synthetic, rng: np.random.Generator) -> Problem:
-    base = load_cloud(problem.dataset)
+    base = load_cloud(problem.dataset, problem.base_sampler)
     diagonal = base.diagonal
     truth = random_motion(rng, problem.rotation_deg, problem.translation_rel, diagonal, base.points.mean(axis=0))
     source = _degrade(base, problem, rng)

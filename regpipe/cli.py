@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import attrs
+
 from regpipe import datasets
 from regpipe.cloud import PointCloud
 from regpipe.errors import RegpipeError
@@ -56,6 +58,9 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--executor", choices=("local", "dask"), default="local")
     bench.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     bench.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+    bench.add_argument("--trials", type=int, default=None,
+                       help="override bench.trials (seeds depend on the trial number, so a later, larger run "
+                            "in the same folder adds trials)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     report = sub.add_parser("report", help="rebuild summary.csv, plots and report.html from DIR/results.jsonl")
@@ -229,6 +234,10 @@ def cmd_bench(args) -> int:
     from regpipe.bench.summary import table
 
     config = load_config(args.config)
+    if args.trials is not None:
+        if args.trials < 1:
+            raise UsageError(f"--trials must be >= 1, got {args.trials}")
+        config = attrs.evolve(config, trials=args.trials)
     check_components(config)
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")

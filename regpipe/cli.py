@@ -115,6 +115,7 @@ def _table(title: str, columns: list[str], rows: list[list[Any]]):
 # commands -------------------------------------------------------------------
 def cmd_plugins(args) -> int:
     registry = default_registry()
+    registry.check_all()
     rows = [
         {
             "kind": p.component.kind,

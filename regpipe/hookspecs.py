@@ -28,3 +28,15 @@ hookimpl = pluggy.HookimplMarker(PROJECT)
 @hookspec
 def regpipe_components():
     """Return a list of :class:`regpipe.Component` this plugin provides."""
+
+
+@hookspec
+def regpipe_check():
+    """Optional: raise if the plugin cannot work here (say, its library fails to load).
+
+    Lets ``regpipe_components()`` stay cheap: a plugin around a library that is
+    slow to import declares its components without importing it, and does the
+    import here.  regpipe calls this once, before the plugin's first component
+    is built and when ``regpipe plugins`` lists plugins; an exception marks the
+    plugin broken with its message.
+    """

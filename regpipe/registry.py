@@ -61,6 +61,7 @@ class Registry:
         self.plugin_manager.add_hookspecs(hookspecs)
         self._provided: dict[tuple[str, str], Provided] = {}
         self._aliases: dict[tuple[str, str], str] = {}
+        self._checked: dict[str, str | None] = {}  # plugin -> error of its regpipe_check, None when fine
         self.broken: list[BrokenPlugin] = []
 
     # loading ----------------------------------------------------------------
@@ -132,12 +133,34 @@ class Registry:
         for alias in component.aliases:
             self._aliases[(component.kind, alias)] = component.name
 
+    def check(self, plugin: str) -> str | None:
+        """Run the plugin's optional ``regpipe_check`` once; its error message, or None."""
+        if plugin not in self._checked:
+            self._checked[plugin] = None
+            for impl in self.plugin_manager.hook.regpipe_check.get_hookimpls():
+                if impl.plugin_name != plugin:
+                    continue
+                try:
+                    impl.function()
+                except Exception as exc:
+                    error = _one_line(exc)
+                    self._checked[plugin] = error
+                    mine = [p for p in self._provided.values() if p.plugin == plugin]
+                    dist = (mine[0].distribution, mine[0].version) if mine else (None, None)
+                    self.broken.append(BrokenPlugin(plugin, *dist, error))
+        return self._checked[plugin]
+
+    def check_all(self) -> None:
+        for plugin in sorted({p.plugin for p in self._provided.values()}):
+            self.check(plugin)
+
     # lookup -----------------------------------------------------------------
     def names(self, kind: str) -> list[str]:
         return sorted(name for k, name in self._provided if k == kind)
 
     def provided(self) -> list[Provided]:
-        return [self._provided[key] for key in sorted(self._provided)]
+        """Components of working plugins (those whose check failed are in ``broken``)."""
+        return [p for key, p in sorted(self._provided.items()) if self._checked.get(p.plugin) is None]
 
     def lookup(self, kind: str, name: str) -> Provided:
         if kind not in KINDS:
@@ -164,6 +187,9 @@ class Registry:
             raise SpecError(f"{prefix}{exc}") from None
         component = provided.component
         label = f"{kind} '{component.name}'"
+        error = self.check(provided.plugin)
+        if error is not None:
+            raise PluginError(f"{label} cannot be used: its plugin {provided.plugin!r} is broken ({error})")
         try:
             instance = component.factory(**values)
         except (RegpipeError, TypeError, ValueError) as exc:  # the component's own parameter checks

@@ -10,8 +10,15 @@ from regpipe.builtins.samplers import IdentitySampler
 
 from conftest import run_cli
 
-BUILTINS = {("sampler", "identity"), ("sampler", "random"), ("sampler", "voxel"),
-            ("index", "kdtree"), ("index", "brute"), ("registrar", "icp")}
+CORE = {("sampler", "identity"), ("sampler", "random"), ("sampler", "voxel"),
+        ("index", "kdtree"), ("index", "brute"), ("registrar", "icp")}
+
+
+def builtins():
+    """Everything regpipe's own entry points provide."""
+    registry = Registry()
+    registry.load_entry_points(autoload=False)
+    return keys(registry)
 
 
 @pytest.fixture
@@ -29,7 +36,7 @@ def keys(registry):
 def test_builtins_come_through_regpipe_entry_points():
     registry = Registry()
     registry.load_entry_points(autoload=False)
-    assert keys(registry) == BUILTINS
+    assert CORE <= keys(registry)
     for provided in registry.provided():
         assert provided.distribution == "regpipe"
         assert provided.plugin.startswith("builtin-")
@@ -42,7 +49,7 @@ def test_installed_plugin_is_discovered(plugin_registry):
     sampler = plugin_registry.create("sampler", "every-kth(k=3)")
     out = sampler.sample(regpipe.PointCloud(np.arange(30.0).reshape(10, 3)), np.random.default_rng())
     assert len(out) == 4
-    assert BUILTINS <= keys(plugin_registry)  # the broken plugins did not take the others down
+    assert builtins() <= keys(plugin_registry)  # the broken plugins did not take the others down
 
 
 def test_broken_plugins_are_reported_by_name_and_reason(plugin_registry):
@@ -76,15 +83,18 @@ def test_autoload_can_be_disabled_and_plugins_chosen(testplugin_path, monkeypatc
     monkeypatch.syspath_prepend(str(testplugin_path))
     off = Registry()
     off.load_entry_points(autoload=False)
-    assert keys(off) == BUILTINS and not off.broken
+    assert keys(off) == builtins() and not off.broken
+    assert all(p.distribution == "regpipe" for p in off.provided())
     chosen = Registry()
     chosen.load_entry_points(autoload=False, allowed=["testplugin-good"])
-    assert keys(chosen) - BUILTINS == {
+    assert keys(chosen) - builtins() == {
         ("sampler", "every-kth"), ("sampler", "not-a-sampler"), ("sampler", "wrong-output"), ("sampler", "crashes")}
 
 
 def test_unknown_component_lists_the_known_ones():
-    with pytest.raises(SpecError, match="unknown sampler 'voxl'; known sampler names: identity, random, voxel"):
+    known = ", ".join(regpipe.default_registry().names("sampler"))
+    assert {"identity", "random", "voxel"} <= set(known.split(", "))
+    with pytest.raises(SpecError, match=f"unknown sampler 'voxl'; known sampler names: {known}$"):
         regpipe.create("sampler", "voxl")
     with pytest.raises(SpecError, match="unknown component kind"):
         regpipe.create("filter", "voxel")
@@ -131,14 +141,14 @@ def test_cli_lists_plugins_with_status(testplugin_path):
     rows = json.loads(done.stdout)
     assert all(set(r) >= {"kind", "name", "distribution", "version", "status", "error"} for r in rows)
     ok = {(r["kind"], r["name"]): r for r in rows if r["status"] == "ok"}
-    assert BUILTINS <= set(ok)
+    assert builtins() <= set(ok)
     assert ok[("sampler", "every-kth")]["distribution"] == "regpipe-testplugin"
     broken = {r["name"]: r for r in rows if r["status"] == "broken"}
-    assert {"testplugin-broken-import", "testplugin-broken-hook", "testplugin-clash"} <= set(broken)
+    assert {"testplugin-broken-import", "testplugin-broken-hook", "testplugin-clash", "testplugin-lazy"} <= set(broken)
     assert all(r["error"] for r in broken.values())
 
     off = run_cli("plugins", "--json", env={**env, "REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1"})
-    assert {(r["kind"], r["name"]) for r in json.loads(off.stdout)} == BUILTINS
+    assert {(r["kind"], r["name"]) for r in json.loads(off.stdout)} == builtins()
 
     picked = run_cli("plugins", "--json", env={**env, "REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1",
                                                "REGPIPE_PLUGINS": "testplugin-good"})
@@ -165,3 +175,20 @@ def test_cli_internal_error_exits_1_with_a_hint(testplugin_path, tmp_path):
         "regpipe: internal error: ZeroDivisionError: a bug inside the plugin (rerun with --debug for the traceback)"]
     debug = run_cli("--debug", *args, env=env)
     assert debug.returncode == 1 and "Traceback" in debug.stderr and "ZeroDivisionError" in debug.stderr
+
+
+def test_a_failing_check_marks_the_plugin_broken(plugin_registry):
+    assert plugin_registry.lookup("sampler", "lazy-sampler").plugin == "testplugin-lazy"
+    with pytest.raises(PluginError, match="'lazy-sampler' cannot be used: its plugin 'testplugin-lazy' is broken "
+                                          r"\(ImportError: the lazy library cannot be loaded here\)"):
+        plugin_registry.create("sampler", "lazy-sampler")
+    assert ("sampler", "lazy-sampler") not in keys(plugin_registry)
+    assert any(b.plugin == "testplugin-lazy" and "lazy library" in b.error for b in plugin_registry.broken)
+    assert plugin_registry.create("sampler", "every-kth")  # the others are untouched
+
+
+def test_cli_plugins_runs_the_checks(testplugin_path):
+    env = {"PYTHONPATH": os.pathsep.join([str(testplugin_path), os.environ.get("PYTHONPATH", "")])}
+    rows = json.loads(run_cli("plugins", "--json", env=env).stdout)
+    lazy = [r for r in rows if r["plugin"] == "testplugin-lazy"]
+    assert [(r["status"], r["error"]) for r in lazy] == [("broken", "ImportError: the lazy library cannot be loaded here")]

@@ -1,0 +1,1 @@
+"""An example regpipe plugin: one sampler, farthest-point sampling in numpy."""

@@ -1,0 +1,82 @@
+"""The example plugin: installed, found by regpipe, run through the CLI, and right."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import regpipe
+from regpipe import PointCloud, SpecError
+
+ONLY_THIS_PLUGIN = {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": "example-farthest-point"}
+
+
+def regpipe_cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, **ONLY_THIS_PLUGIN}
+    return subprocess.run([sys.executable, "-m", "regpipe", *args], capture_output=True, text=True, env=env,
+                          timeout=300)
+
+
+def sample(spec: str, cloud: PointCloud, seed: int = 0) -> PointCloud:
+    return regpipe.create("sampler", spec).sample(cloud, np.random.default_rng(seed))
+
+
+def test_regpipe_lists_the_sampler_with_its_distribution():
+    done = regpipe_cli("plugins", "--json")
+    assert done.returncode == 0, done.stderr
+    row = next(r for r in json.loads(done.stdout) if r["name"] == "farthest-point")
+    assert (row["kind"], row["status"], row["distribution"], row["version"]) == (
+        "sampler", "ok", "regpipe-example-plugin", "0.1.0")
+    assert row["parameters"] == {"n": "<required>"}
+
+
+def test_the_cli_samples_the_bunny_with_it(tmp_path):
+    out = tmp_path / "bunny-500.ply"
+    done = regpipe_cli("sample", "dataset:stanford-bunny", "--sampler", "farthest-point(n=500)", "--output", str(out),
+                       "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["output_points"] == 500
+    assert len(regpipe.read_cloud(out)) == 500
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_points_on_a_line(seed):
+    line = PointCloud(np.c_[np.arange(11.0), np.zeros(11), np.zeros(11)])
+    start = float(np.random.default_rng(seed).integers(11))  # the generator picks the first point
+    end = 0.0 if start >= 5 else 10.0  # then the farther end (the first row on a tie)
+    third = max(range(11), key=lambda x: (min(abs(x - start), abs(x - end)), -x))  # the middle of the widest gap
+    assert sample("farthest-point(n=3)", line, seed).points[:, 0].tolist() == [start, end, float(third)]
+
+
+def test_each_point_is_the_farthest_from_those_kept_before_it():
+    cloud = PointCloud(np.random.default_rng(4).normal(size=(400, 3)))
+    kept = sample("farthest-point(n=40)", cloud, seed=9).points
+    for i in range(1, len(kept)):
+        gaps = np.min(np.linalg.norm(cloud.points[:, None, :] - kept[None, :i, :], axis=2), axis=1)
+        assert np.min(np.linalg.norm(kept[:i] - kept[i], axis=1)) == pytest.approx(gaps.max(), rel=1e-12)
+
+
+def test_repeatable_from_the_generator_and_all_points_when_n_is_large(tmp_path):
+    cloud = PointCloud(np.random.default_rng(5).normal(size=(300, 3)))
+    np.testing.assert_array_equal(sample("farthest-point(n=30)", cloud, 1).points,
+                                  sample("farthest-point(n=30)", cloud, 1).points)
+    assert not np.array_equal(sample("farthest-point(n=30)", cloud, 1).points,
+                              sample("farthest-point(n=30)", cloud, 2).points)
+    assert len(sample("farthest-point(n=1000)", cloud)) == 300
+    with pytest.raises(SpecError, match="'n'"):
+        regpipe.create("sampler", "farthest-point(n=0)")
+    with pytest.raises(SpecError, match="required"):
+        regpipe.create("sampler", "farthest-point")
+
+
+def test_agrees_with_open3d_where_the_open3d_plugin_is_installed():
+    registry = regpipe.default_registry()
+    if ("sampler", "open3d-farthest") not in {(p.component.kind, p.component.name) for p in registry.provided()}:
+        pytest.skip("regpipe-open3d is not installed")
+    cloud = PointCloud(np.random.default_rng(6).normal(size=(2000, 3)))
+    # Both draw the first point from the generator in the same way, so the same seed gives the same start.
+    ours = sample("farthest-point(n=200)", cloud, seed=3).points
+    theirs = sample("open3d-farthest(n=200)", cloud, seed=3).points  # Open3D keeps the input's order
+    np.testing.assert_array_equal(np.unique(ours, axis=0), np.unique(theirs, axis=0))

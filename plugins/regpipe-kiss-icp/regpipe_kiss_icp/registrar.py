@@ -1,0 +1,108 @@
+"""KISS-ICP (Vizzo et al. 2023) for one pair of clouds.
+
+KISS-ICP is a LiDAR odometry pipeline; its core step aligns a scan to a voxel
+hash map of earlier scans.  For a single pair the target plays the map and the
+source the scan, each prepared as KISS-ICP prepares them: the map holds the
+target voxelised at half ``voxel_size`` (at most ``max_points_per_voxel``
+points per voxel), the source is voxelised at half and then one and a half
+``voxel_size``.  ``Registration.align_points_to_map`` then runs with a fixed
+threshold, since KISS-ICP's adaptive one is learnt from an odometry sequence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import attrs
+import numpy as np
+from kiss_icp.mapping import VoxelHashMap
+from kiss_icp.registration import Registration
+from kiss_icp.voxelization import voxel_down_sample
+from regpipe import PointCloud, RegistrationResult, RigidTransform
+from scipy.spatial import cKDTree
+
+_positive = attrs.validators.optional(attrs.validators.gt(0))
+
+NOTES = (
+    "KISS-ICP returns only the pose: the iteration count, whether it met convergence_criterion or ran "
+    "max_iterations, and the per-iteration history are not available. Fitness and inlier rmse are measured "
+    "by the adapter: source points whose nearest target point lies within max_correspondence_distance."
+)
+
+
+@attrs.frozen
+class KissICP:
+    """KISS-ICP's point-to-map ICP (robust kernel, voxel hash map) with a fixed correspondence threshold."""
+
+    voxel_size: float | None = attrs.field(
+        default=None, validator=_positive, metadata={"doc": "map voxel edge (None: 1% of the target's diagonal)"}
+    )
+    max_points_per_voxel: int = attrs.field(
+        default=20, validator=attrs.validators.ge(1), metadata={"doc": "target points kept per map voxel"}
+    )
+    max_correspondence_distance: float | None = attrs.field(
+        default=None,
+        validator=_positive,
+        metadata={"doc": "reject pairs farther apart (None: 6 x voxel_size, 3 x KISS-ICP's initial threshold)"},
+    )
+    kernel: float | None = attrs.field(
+        default=None,
+        validator=_positive,
+        metadata={"doc": "scale of the Geman-McClure kernel (None: max_correspondence_distance / 3)"},
+    )
+    max_iterations: int = attrs.field(
+        default=500, validator=attrs.validators.ge(1), metadata={"doc": "iteration limit"}
+    )
+    convergence_criterion: float = attrs.field(
+        default=1e-4, validator=attrs.validators.gt(0), metadata={"doc": "stop when the update's norm is below this"}
+    )
+    num_threads: int | None = attrs.field(
+        default=None,
+        validator=attrs.validators.optional(attrs.validators.ge(1)),
+        metadata={"doc": "threads (None: all cores)"},
+    )
+
+    uses_index = False  # KISS-ICP searches its own voxel hash map
+
+    def register(self, source: PointCloud, target: PointCloud, initial: RigidTransform, index) -> RegistrationResult:
+        source.require(3, "kiss-icp (source)")
+        target.require(3, "kiss-icp (target)")
+        voxel = 0.01 * target.diagonal if self.voxel_size is None else self.voxel_size
+        distance = 6.0 * voxel if self.max_correspondence_distance is None else self.max_correspondence_distance
+        kernel = distance / 3.0 if self.kernel is None else self.kernel
+
+        # kiss_icp's bindings refuse read-only arrays, and regpipe's are read-only.
+        voxel_map = VoxelHashMap(
+            voxel_size=voxel, max_distance=math.inf, max_points_per_voxel=self.max_points_per_voxel
+        )
+        voxel_map.add_points(voxel_down_sample(np.array(target.points), 0.5 * voxel))
+        scan = voxel_down_sample(voxel_down_sample(np.array(source.points), 0.5 * voxel), 1.5 * voxel)
+        registration = Registration(
+            max_num_iterations=self.max_iterations,
+            convergence_criterion=self.convergence_criterion,
+            max_num_threads=0 if self.num_threads is None else self.num_threads,  # 0: KISS-ICP's "all cores"
+        )
+        pose = registration.align_points_to_map(
+            points=scan, voxel_map=voxel_map, initial_guess=np.array(initial.matrix),
+            max_correspondance_distance=distance, kernel=kernel,
+        )
+        transform = RigidTransform(pose)
+        distances, _ = cKDTree(target.points).query(transform.apply(source.points), distance_upper_bound=distance)
+        inliers = distances[np.isfinite(distances)]
+        fitness = len(inliers) / len(source)
+        rmse = float(np.sqrt(np.mean(inliers**2))) if len(inliers) else 0.0
+        if len(inliers) < 3:
+            return RegistrationResult(
+                transform=initial, converged=False, iterations=None, fitness=fitness, inlier_rmse=rmse,
+                stop_reason="too-few-correspondences",
+                notes=f"{len(inliers)} source points have a target point within max_correspondence_distance. {NOTES}",
+            )
+        return RegistrationResult(
+            transform=transform,
+            converged=False,  # not claimed: KISS-ICP does not say whether its criterion was met
+            iterations=None,
+            fitness=fitness,
+            inlier_rmse=rmse,
+            stop_reason="not-reported",
+            notes=NOTES,
+        )

@@ -1,0 +1,180 @@
+"""regpipe-kiss-icp: the registrar through the CLI, its defaults and scores, its broken-library report."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import regpipe
+from regpipe import PointCloud, RigidTransform, SpecError
+from scipy.spatial import cKDTree
+
+PLUGIN = "kiss-icp"  # the entry-point name
+DISTRIBUTION = "regpipe-kiss-icp"
+COMPONENTS = {("registrar", "kiss-icp")}
+
+
+# helpers ----------------------------------------------------------------------
+def cli(*args, env=None) -> list:
+    """The command line of `regpipe ARGS` and the environment to run it in."""
+    return [[sys.executable, "-m", "regpipe", *args], {**os.environ, **(env or {})}]
+
+
+def run_all(commands: dict) -> dict:
+    """Run CLI commands side by side; name -> CompletedProcess."""
+    started = {
+        name: subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, (args, env) in commands.items()
+    }
+    done = {}
+    for name, process in started.items():
+        out, err = process.communicate(timeout=300)
+        done[name] = subprocess.CompletedProcess(process.args, process.returncode, out, err)
+    return done
+
+
+def only_this_plugin() -> dict:
+    return {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": PLUGIN}
+
+
+def shadowing(folder: Path, module: str, error: str) -> dict:
+    """An environment whose PYTHONPATH puts a package ``module`` that raises ``error`` ahead of the real one."""
+    package = folder / module
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(f"raise {error}\n")
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH")) if p)}
+
+
+def installed_components() -> set:
+    """(kind, name) of every component the installed plugins provide, loaded in this process."""
+    registry = regpipe.Registry()
+    registry.load_entry_points(autoload=True)
+    return {(p.component.kind, p.component.name) for p in registry.provided()}
+
+
+def listing(done) -> list:
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
+    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
+
+
+def angle_to(truth: RigidTransform, result) -> float:
+    return (result.transform @ truth.inverse()).angle_deg
+
+
+def register(spec: str, source, target, initial=None):
+    return regpipe.create("registrar", spec).register(source, target, initial or RigidTransform.identity(), None)
+
+
+@pytest.fixture(scope="module")
+def bunny() -> PointCloud:
+    return regpipe.datasets.load("stanford-bunny")
+
+
+@pytest.fixture(scope="module")
+def cli_results(bunny, tmp_path_factory):
+    """Every CLI call of this module, run side by side once."""
+    folder = tmp_path_factory.mktemp("pair")
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    np.save(folder / "target.npy", bunny.transformed(truth).points)
+    np.savetxt(folder / "truth.txt", truth.matrix)
+    return run_all({
+        "run": cli("run", "dataset:stanford-bunny", str(folder / "target.npy"), "--registrar", "kiss-icp",
+                   "--ground-truth", str(folder / "truth.txt"), "--json", env=only_this_plugin()),
+        "plugins": cli("plugins", "--json", env=only_this_plugin()),
+        "broken": cli("plugins", "--json", env=shadowing(
+            folder / "shadow", "kiss_icp", "ModuleNotFoundError(\"No module named 'pydantic'\", name='pydantic')")),
+    })
+
+
+@pytest.fixture(scope="module")
+def small_pair(bunny):
+    """Voxel-sampled bunny and its moved copy, for quick in-process registrations."""
+    source = regpipe.create("sampler", "voxel(size=0.003)").sample(bunny, np.random.default_rng(0))
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    return source, source.transformed(truth), truth
+
+
+# the CLI ------------------------------------------------------------------------
+def test_plugins_lists_the_registrar_ok_with_its_parameters(cli_results):
+    rows = {(r["kind"], r["name"]): r for r in listing(cli_results["plugins"])}
+    row = rows[("registrar", "kiss-icp")]
+    assert (row["status"], row["distribution"], row["version"], row["plugin"]) == ("ok", DISTRIBUTION, "0.1.0", PLUGIN)
+    assert row["parameters"] == {
+        "voxel_size": None, "max_points_per_voxel": 20, "max_correspondence_distance": None, "kernel": None,
+        "max_iterations": 500, "convergence_criterion": 1e-4, "num_threads": None}
+
+
+def test_registrar_aligns_the_moved_bunny_through_the_cli(cli_results):
+    done = cli_results["run"]
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["rotation_error_deg"] < 0.5
+    assert report["translation_error_rel"] < 1e-3
+    assert report["fitness"] == 1.0
+    assert report["iterations"] is None and report["stop_reason"] == "not-reported" and report["history"] == []
+    assert "iteration count" in report["notes"] and "history" in report["notes"]
+
+
+def test_broken_kiss_icp_leaves_everything_else_loaded(cli_results):
+    everything = installed_components()
+    assert COMPONENTS <= everything
+    rows = listing(cli_results["broken"])
+    assert {(r["kind"], r["name"]) for r in rows if r["status"] == "ok"} == everything - COMPONENTS
+    broken = [r for r in rows if r["status"] == "broken" and r["name"] == PLUGIN]
+    assert [(r["distribution"], r["error"]) for r in broken] == [
+        (DISTRIBUTION, "ModuleNotFoundError: No module named 'pydantic'")]
+
+
+# the registrar in process ------------------------------------------------------------
+def test_defaults_are_the_documented_multiples_of_the_target_diagonal(small_pair):
+    source, target, truth = small_pair
+    voxel = 0.01 * target.diagonal
+    default = register("kiss-icp(num_threads=1)", source, target)
+    explicit = register(f"kiss-icp(num_threads=1, voxel_size={voxel!r}, max_correspondence_distance={6 * voxel!r}, "
+                        f"kernel={2 * voxel!r})", source, target)
+    np.testing.assert_array_equal(default.transform.matrix, explicit.transform.matrix)
+    assert angle_to(truth, default) < 0.5
+    coarser = register(f"kiss-icp(num_threads=1, voxel_size={2 * voxel!r})", source, target)
+    assert not np.array_equal(default.transform.matrix, coarser.transform.matrix)
+
+
+def test_max_iterations_reaches_kiss_icp(small_pair):
+    source, target, truth = small_pair
+    assert angle_to(truth, register("kiss-icp(max_iterations=1)", source, target)) > 1.0
+    assert angle_to(truth, register("kiss-icp", source, target)) < 0.5
+
+
+def test_fitness_and_rmse_are_measured_at_the_result_as_scipy_measures_them(small_pair):
+    source, target, truth = small_pair
+    half = target.select(np.flatnonzero(target.points[:, 0] < np.median(target.points[:, 0])))  # partial overlap
+    bound = 0.004
+    result = register(f"kiss-icp(max_correspondence_distance={bound})", source, half, truth)
+    distances, _ = cKDTree(half.points).query(result.transform.apply(source.points), distance_upper_bound=bound)
+    inliers = distances[np.isfinite(distances)]
+    assert 0.3 < result.fitness < 0.8
+    assert result.fitness == pytest.approx(len(inliers) / len(source), abs=1e-12)
+    assert result.inlier_rmse == pytest.approx(np.sqrt(np.mean(inliers**2)), rel=1e-9)
+
+
+def test_no_correspondences_within_the_bound_is_reported(small_pair):
+    source, target, _ = small_pair
+    far = target.transformed(RigidTransform.from_rotvec([0.0, 0.0, 0.0], [10 * target.diagonal, 0.0, 0.0]))
+    result = register("kiss-icp", source, far)
+    assert result.stop_reason == "too-few-correspondences" and not result.converged and result.fitness == 0.0
+    np.testing.assert_array_equal(result.transform.matrix, np.eye(4))
+
+
+def test_parameters_are_checked():
+    with pytest.raises(SpecError, match="voxel_size"):
+        regpipe.create("registrar", "kiss-icp(voxel_size=0)")
+    with pytest.raises(SpecError, match="max_points_per_voxel"):
+        regpipe.create("registrar", "kiss-icp(max_points_per_voxel=0)")

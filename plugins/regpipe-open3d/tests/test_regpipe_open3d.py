@@ -1,0 +1,292 @@
+"""regpipe-open3d: its components against regpipe's own, its registrars through the CLI, its broken-library report."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import regpipe
+from regpipe import InputError, PointCloud, RigidTransform, SpecError
+
+PLUGIN = "open3d"  # the entry-point name
+DISTRIBUTION = "regpipe-open3d"
+COMPONENTS = {
+    ("registrar", "open3d-icp"), ("registrar", "open3d-icp-plane"), ("registrar", "open3d-gicp"),
+    ("sampler", "open3d-voxel"), ("sampler", "open3d-random"), ("sampler", "open3d-farthest"),
+    ("index", "open3d-kdtree"),
+}
+REGISTRARS = ["open3d-icp", "open3d-icp-plane", "open3d-gicp"]
+
+
+# helpers ----------------------------------------------------------------------
+def cli(*args, env=None) -> list:
+    """The command line of `regpipe ARGS` and the environment to run it in."""
+    return [[sys.executable, "-m", "regpipe", *args], {**os.environ, **(env or {})}]
+
+
+def run_all(commands: dict) -> dict:
+    """Run CLI commands side by side (each spends most of its time importing Open3D); name -> CompletedProcess."""
+    started = {
+        name: subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, (args, env) in commands.items()
+    }
+    done = {}
+    for name, process in started.items():
+        out, err = process.communicate(timeout=300)
+        done[name] = subprocess.CompletedProcess(process.args, process.returncode, out, err)
+    return done
+
+
+def only_this_plugin() -> dict:
+    return {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": PLUGIN}
+
+
+def shadowing(folder: Path, module: str, error: str) -> dict:
+    """An environment whose PYTHONPATH puts a package ``module`` that raises ``error`` ahead of the real one."""
+    package = folder / module
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(f"raise {error}\n")
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH")) if p)}
+
+
+def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
+    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
+
+
+@pytest.fixture(scope="module")
+def bunny() -> PointCloud:
+    return regpipe.datasets.load("stanford-bunny")
+
+
+@pytest.fixture(scope="module")
+def moved_pair(bunny, tmp_path_factory):
+    """The bunny moved by 15 degrees and 2% of its diagonal, written as files for the CLI."""
+    folder = tmp_path_factory.mktemp("pair")
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    np.save(folder / "target.npy", bunny.transformed(truth).points)
+    np.savetxt(folder / "truth.txt", truth.matrix)
+    return truth, folder / "target.npy", folder / "truth.txt"
+
+
+@pytest.fixture(scope="module")
+def cli_results(moved_pair, tmp_path_factory):
+    """Every CLI call of this module, run side by side once."""
+    _, target, truth = moved_pair
+    commands = {
+        name: cli("run", "dataset:stanford-bunny", str(target), "--registrar", name,
+                  "--ground-truth", str(truth), "--json", env=only_this_plugin())
+        for name in REGISTRARS
+    }
+    commands["plugins"] = cli("plugins", "--json")
+    broken = tmp_path_factory.mktemp("broken")
+    commands["open3d-broken"] = cli("plugins", "--json", env=shadowing(
+        broken / "a", "open3d", 'ImportError("libGL.so.1: cannot open shared object file: No such file or directory")'))
+    commands["open3d-missing"] = cli("plugins", "--json", env=shadowing(
+        broken / "b", "open3d", "ModuleNotFoundError(\"No module named 'open3d'\", name='open3d')"))
+    no_libusb = shadowing(broken / "c", "libusb_package", 'ImportError("libusb_package is not installed")')
+    commands["libusb-package-missing"] = cli("plugins", "--json", env=no_libusb)
+    return run_all(commands)
+
+
+def listing(done) -> list:
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def ok_components(rows) -> set:
+    return {(r["kind"], r["name"]) for r in rows if r["status"] == "ok"}
+
+
+def installed_components() -> set:
+    """(kind, name) of every component the installed plugins provide, loaded in this process."""
+    registry = regpipe.Registry()
+    registry.load_entry_points(autoload=True)
+    return {(p.component.kind, p.component.name) for p in registry.provided()}
+
+
+def assert_only_this_plugin_broken(cli_results, name) -> str:
+    """The plugin is listed as broken and everything else still loads; returns the reason."""
+    everything = installed_components()
+    assert COMPONENTS <= everything
+    rows = listing(cli_results[name])
+    assert ok_components(rows) == everything - COMPONENTS
+    broken = [r for r in rows if r["status"] == "broken"]
+    assert [(r["name"], r["distribution"]) for r in broken if r["name"] == PLUGIN] == [(PLUGIN, DISTRIBUTION)]
+    return next(r["error"] for r in broken if r["name"] == PLUGIN)
+
+
+# the CLI ------------------------------------------------------------------------
+def test_plugins_lists_every_component_ok_with_distribution_and_version(cli_results):
+    rows = {(r["kind"], r["name"]): r for r in listing(cli_results["plugins"])}
+    for key in COMPONENTS:
+        assert rows[key]["status"] == "ok"
+        assert (rows[key]["distribution"], rows[key]["version"], rows[key]["plugin"]) == (DISTRIBUTION, "0.1.0", PLUGIN)
+    assert rows[("registrar", "open3d-icp")]["parameters"] == {
+        "max_correspondence_distance": None, "max_iterations": 30, "relative_rmse": 1e-6, "relative_fitness": 1e-6}
+
+
+@pytest.mark.parametrize("name", REGISTRARS)
+def test_registrar_aligns_the_moved_bunny_through_the_cli(cli_results, name):
+    done = cli_results[name]
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["rotation_error_deg"] < 0.5
+    assert report["translation_error_rel"] < 1e-3
+    assert report["fitness"] == 1.0  # every source point has its copy in the target
+    assert report["iterations"] is None and report["stop_reason"] == "not-reported"
+    assert "iteration count" in report["notes"]
+
+
+def test_broken_open3d_leaves_everything_else_loaded(cli_results):
+    reason = assert_only_this_plugin_broken(cli_results, "open3d-broken")
+    assert "Open3D is installed but cannot be loaded" in reason and "libGL.so.1" in reason
+
+
+def test_missing_open3d_says_how_to_install_it(cli_results):
+    reason = assert_only_this_plugin_broken(cli_results, "open3d-missing")
+    assert "regpipe-open3d needs Open3D, which is not installed: `pip install open3d`" in reason
+
+
+def test_without_libusb_package_open3d_loads_or_the_reason_names_libusb(cli_results):
+    """Where Open3D needs libusb and the system has none, the reason is Open3D's own loader error plus the fix."""
+    rows = listing(cli_results["libusb-package-missing"])
+    if COMPONENTS <= ok_components(rows):  # this Open3D build, or this system, needs nothing from libusb-package
+        return
+    reason = assert_only_this_plugin_broken(cli_results, "libusb-package-missing")
+    assert "libusb-1.0.so.0: cannot open shared object file" in reason
+    assert "pip install libusb-package" in reason and "apt-get install libusb-1.0-0" in reason
+    assert COMPONENTS <= installed_components()  # while with libusb-package installed it loads
+
+
+# components in process ------------------------------------------------------------
+def test_kdtree_agrees_with_regpipes_kdtree():
+    rng = np.random.default_rng(3)
+    targets, queries = rng.normal(size=(2000, 3)), rng.normal(size=(500, 3)) * 1.5
+    ours = regpipe.create("index", "open3d-kdtree").build(targets)
+    reference = regpipe.create("index", "kdtree").build(targets)
+    for bound in (None, 0.2):
+        distances, indices = ours.query(queries, max_distance=bound, hint=np.zeros(len(queries), dtype=np.int64))
+        expected_distances, expected_indices = reference.query(queries, max_distance=bound)
+        np.testing.assert_array_equal(indices, expected_indices)
+        np.testing.assert_allclose(distances, expected_distances, rtol=1e-12)
+    assert (indices == -1).any() and (indices >= 0).any()  # the bound really cut some
+
+
+def test_kdtree_errors():
+    index = regpipe.create("index", "open3d-kdtree")
+    with pytest.raises(InputError, match="call build"):
+        index.query(np.zeros((1, 3)))
+    with pytest.raises(InputError, match="N x 3"):
+        index.build(np.zeros((4, 2)))
+    with pytest.raises(InputError, match="max_distance"):
+        index.build(np.zeros((4, 3))).query(np.zeros((1, 3)), max_distance=0.0)
+
+
+def test_voxel_sampler_matches_regpipes_voxel(bunny):
+    ours = regpipe.create("sampler", "open3d-voxel(size=0.004)").sample(bunny, np.random.default_rng(0))
+    reference = regpipe.create("sampler", "voxel(size=0.004)").sample(bunny, np.random.default_rng(0))
+    assert len(ours) == len(reference)
+    np.testing.assert_allclose(np.unique(ours.points, axis=0), np.unique(reference.points, axis=0), atol=1e-12)
+
+
+def test_random_sampler_is_a_repeatable_subset(bunny):
+    sampler = regpipe.create("sampler", "open3d-random(n=1000)")
+    first = sampler.sample(bunny, np.random.default_rng(7))
+    again = sampler.sample(bunny, np.random.default_rng(7))
+    other = sampler.sample(bunny, np.random.default_rng(8))
+    assert len(first) == 1000
+    np.testing.assert_array_equal(first.points, again.points)
+    assert not np.array_equal(first.points, other.points)
+    rows = {tuple(p) for p in bunny.points}
+    assert all(tuple(p) in rows for p in first.points)
+    assert len(regpipe.create("sampler", "open3d-random(ratio=0.25)").sample(bunny, np.random.default_rng(0))) == round(
+        0.25 * len(bunny))
+
+
+def test_farthest_sampler_on_a_line():
+    line = PointCloud(np.c_[np.arange(11.0), np.zeros(11), np.zeros(11)])
+    out = regpipe.create("sampler", "open3d-farthest(n=3, start_index=0)").sample(line, np.random.default_rng(0))
+    assert sorted(out.points[:, 0]) == [0.0, 5.0, 10.0]
+    with pytest.raises(InputError, match="start_index 20 is out of range"):
+        regpipe.create("sampler", "open3d-farthest(n=3, start_index=20)").sample(line, np.random.default_rng(0))
+
+
+def test_sampler_parameters_are_checked():
+    with pytest.raises(SpecError, match="exactly one of 'n' and 'ratio'"):
+        regpipe.create("sampler", "open3d-random")
+    with pytest.raises(SpecError, match="ratio"):
+        regpipe.create("sampler", "open3d-farthest(ratio=1.5)")
+    with pytest.raises(SpecError, match="size"):
+        regpipe.create("sampler", "open3d-voxel(size=0)")
+
+
+@pytest.fixture(scope="module")
+def small_pair(bunny):
+    """Voxel-sampled bunny and its moved copy, for quick in-process registrations."""
+    source = regpipe.create("sampler", "voxel(size=0.004)").sample(bunny, np.random.default_rng(0))
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    return source, source.transformed(truth), truth
+
+
+@pytest.mark.parametrize("name", REGISTRARS)
+def test_registrars_take_regpipes_icp_parameters(name, small_pair):
+    icp = {p.name: p.default for p in regpipe.default_registry().lookup("registrar", "icp").component.params}
+    ours = {p.name: p.default for p in regpipe.default_registry().lookup("registrar", name).component.params}
+    shared = ("max_correspondence_distance", "max_iterations", "relative_rmse", "relative_fitness")
+    assert {key: ours[key] for key in shared} == {key: icp[key] for key in shared}
+
+    source, target, truth = small_pair
+    one_step = regpipe.create("registrar", f"{name}(max_iterations=1)").register(
+        source, target, RigidTransform.identity(), None)
+    full = regpipe.create("registrar", f"{name}(max_iterations=60)").register(
+        source, target, RigidTransform.identity(), None)
+    assert (full.transform @ truth.inverse()).angle_deg < 0.01
+    assert (one_step.transform @ truth.inverse()).angle_deg > 0.1  # max_iterations reached Open3D
+
+    nothing_close = regpipe.create("registrar", f"{name}(max_correspondence_distance=1e-9)").register(
+        source, target, RigidTransform.identity(), None)
+    assert nothing_close.stop_reason == "too-few-correspondences" and not nothing_close.converged
+    assert nothing_close.fitness == 0.0
+    np.testing.assert_array_equal(nothing_close.transform.matrix, np.eye(4))
+
+
+def test_point_to_plane_uses_the_targets_normals_when_it_has_them(small_pair):
+    source, target, truth = small_pair
+    registrar = regpipe.create("registrar", "open3d-icp-plane(max_iterations=60)")
+    estimated = registrar.register(source, target, RigidTransform.identity(), None)
+    assert (estimated.transform @ truth.inverse()).angle_deg < 0.01
+    # One normal for every point constrains motion along one axis only: the result must show it was used.
+    flat = PointCloud(target.points, normals=np.tile([0.0, 0.0, 1.0], (len(target), 1)))
+    given = registrar.register(source, flat, RigidTransform.identity(), None)
+    assert (given.transform @ truth.inverse()).angle_deg > 1.0
+
+
+def test_regpipe_icp_on_the_open3d_kdtree_matches_it_on_its_own_kdtree(small_pair):
+    source, target, truth = small_pair
+    ours = regpipe.Pipeline(index="open3d-kdtree", registrar="icp(max_iterations=100)").run(source, target)
+    reference = regpipe.Pipeline(index="kdtree", registrar="icp(max_iterations=100)").run(source, target)
+    assert ours.result.iterations == reference.result.iterations
+    np.testing.assert_allclose(ours.result.transform.matrix, reference.result.transform.matrix, atol=1e-12)
+    assert (ours.result.transform @ truth.inverse()).angle_deg < 0.01
+
+
+def test_pipeline_builds_no_index_for_open3d_registrars(small_pair):
+    source, target, _ = small_pair
+
+    class CountingIndex:
+        builds = 0
+
+        def build(self, points):
+            CountingIndex.builds += 1
+            return self
+
+        def query(self, points, max_distance=None):
+            raise AssertionError("not used")
+
+    report = regpipe.Pipeline(index=CountingIndex(), registrar="open3d-icp").run(source, target)
+    assert CountingIndex.builds == 0 and report.result.fitness == 1.0

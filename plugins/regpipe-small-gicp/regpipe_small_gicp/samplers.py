@@ -1,0 +1,35 @@
+"""small_gicp's voxel grid as a regpipe sampler."""
+
+from __future__ import annotations
+
+import attrs
+import numpy as np
+import small_gicp
+from regpipe import PointCloud
+
+from regpipe_small_gicp._threads import resolve
+
+
+@attrs.frozen
+class SmallGICPVoxelSampler:
+    """small_gicp's voxelgrid_sampling: one point per occupied voxel, at the centroid of its points.
+
+    Normals are dropped.  With more than one thread small_gicp collects the
+    voxels in parallel and may return slightly more points from run to run
+    (its documentation says up to 10%), so the default is one thread, which
+    keeps the sampler's output repeatable.  Voxel coordinates must fit in
+    21 bits: points farther than about 10^6 voxels from the origin are ignored
+    by small_gicp.
+    """
+
+    size: float = attrs.field(validator=attrs.validators.gt(0), metadata={"doc": "voxel edge length"})
+    num_threads: int | None = attrs.field(
+        default=1,
+        validator=attrs.validators.optional(attrs.validators.ge(1)),
+        metadata={"doc": "threads (None: all cores; more than 1 is not repeatable)"},
+    )
+
+    def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud.require(1, "small-gicp-voxel sampling")
+        out = small_gicp.voxelgrid_sampling(cloud.points, self.size, resolve(self.num_threads))
+        return PointCloud(out.points()[:, :3])

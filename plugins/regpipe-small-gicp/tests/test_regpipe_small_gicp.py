@@ -1,0 +1,231 @@
+"""regpipe-small-gicp: its components against regpipe's own and numpy, its registrars through the CLI."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import regpipe
+from regpipe import InputError, PointCloud, RigidTransform
+from scipy.spatial import cKDTree
+
+PLUGIN = "small-gicp"  # the entry-point name
+DISTRIBUTION = "regpipe-small-gicp"
+REGISTRARS = ["small-gicp-icp", "small-gicp-plane", "small-gicp-gicp", "small-gicp-vgicp"]
+COMPONENTS = {("registrar", name) for name in REGISTRARS} | {
+    ("sampler", "small-gicp-voxel"), ("index", "small-gicp-kdtree")}
+
+
+# helpers ----------------------------------------------------------------------
+def cli(*args, env=None) -> list:
+    """The command line of `regpipe ARGS` and the environment to run it in."""
+    return [[sys.executable, "-m", "regpipe", *args], {**os.environ, **(env or {})}]
+
+
+def run_all(commands: dict) -> dict:
+    """Run CLI commands side by side; name -> CompletedProcess."""
+    started = {
+        name: subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, (args, env) in commands.items()
+    }
+    done = {}
+    for name, process in started.items():
+        out, err = process.communicate(timeout=300)
+        done[name] = subprocess.CompletedProcess(process.args, process.returncode, out, err)
+    return done
+
+
+def only_this_plugin() -> dict:
+    return {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": PLUGIN}
+
+
+def shadowing(folder: Path, module: str, error: str) -> dict:
+    """An environment whose PYTHONPATH puts a package ``module`` that raises ``error`` ahead of the real one."""
+    package = folder / module
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(f"raise {error}\n")
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH")) if p)}
+
+
+def installed_components() -> set:
+    """(kind, name) of every component the installed plugins provide, loaded in this process."""
+    registry = regpipe.Registry()
+    registry.load_entry_points(autoload=True)
+    return {(p.component.kind, p.component.name) for p in registry.provided()}
+
+
+def listing(done) -> list:
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
+    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
+
+
+def angle_to(truth: RigidTransform, result) -> float:
+    return (result.transform @ truth.inverse()).angle_deg
+
+
+@pytest.fixture(scope="module")
+def bunny() -> PointCloud:
+    return regpipe.datasets.load("stanford-bunny")
+
+
+@pytest.fixture(scope="module")
+def cli_results(bunny, tmp_path_factory):
+    """Every CLI call of this module, run side by side once."""
+    folder = tmp_path_factory.mktemp("pair")
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    np.save(folder / "target.npy", bunny.transformed(truth).points)
+    np.savetxt(folder / "truth.txt", truth.matrix)
+    commands = {
+        name: cli("run", "dataset:stanford-bunny", str(folder / "target.npy"), "--registrar", name,
+                  "--ground-truth", str(folder / "truth.txt"), "--json", env=only_this_plugin())
+        for name in REGISTRARS
+    }
+    commands["plugins"] = cli("plugins", "--json", env=only_this_plugin())
+    commands["broken"] = cli("plugins", "--json", env=shadowing(
+        folder / "shadow", "small_gicp", 'ImportError("small_gicp was built for another Python")'))
+    return run_all(commands)
+
+
+@pytest.fixture(scope="module")
+def small_pair(bunny):
+    """Voxel-sampled bunny and its moved copy, for quick in-process registrations."""
+    source = regpipe.create("sampler", "voxel(size=0.004)").sample(bunny, np.random.default_rng(0))
+    truth = rotated(15.0, 0.02, bunny.diagonal)
+    return source, source.transformed(truth), truth
+
+
+# the CLI ------------------------------------------------------------------------
+def test_plugins_lists_every_component_ok_with_distribution_and_version(cli_results):
+    rows = {(r["kind"], r["name"]): r for r in listing(cli_results["plugins"])}
+    for key in COMPONENTS:
+        assert rows[key]["status"] == "ok"
+        assert (rows[key]["distribution"], rows[key]["version"], rows[key]["plugin"]) == (DISTRIBUTION, "0.1.0", PLUGIN)
+
+
+@pytest.mark.parametrize("name", REGISTRARS)
+def test_registrar_aligns_the_moved_bunny_through_the_cli(cli_results, name):
+    done = cli_results[name]
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["rotation_error_deg"] < 0.5
+    assert report["translation_error_rel"] < 1e-3
+    assert report["converged"] and report["stop_reason"] == "small-motion"
+    assert report["iterations"] >= 1 and report["fitness"] == 1.0
+    assert "no per-iteration history" in report["notes"]
+
+
+def test_broken_small_gicp_leaves_everything_else_loaded(cli_results):
+    everything = installed_components()
+    assert COMPONENTS <= everything
+    rows = listing(cli_results["broken"])
+    assert {(r["kind"], r["name"]) for r in rows if r["status"] == "ok"} == everything - COMPONENTS
+    broken = [r for r in rows if r["status"] == "broken" and r["name"] == PLUGIN]
+    assert [(r["distribution"], r["error"]) for r in broken] == [
+        (DISTRIBUTION, "ImportError: small_gicp was built for another Python")]
+
+
+# components in process ------------------------------------------------------------
+def test_kdtree_agrees_with_regpipes_kdtree():
+    rng = np.random.default_rng(3)
+    targets, queries = rng.normal(size=(3000, 3)), rng.normal(size=(800, 3)) * 1.5
+    ours = regpipe.create("index", "small-gicp-kdtree").build(targets)
+    reference = regpipe.create("index", "kdtree").build(targets)
+    for bound in (None, 0.2):
+        distances, indices = ours.query(queries, max_distance=bound, hint=np.zeros(len(queries), dtype=np.int64))
+        expected_distances, expected_indices = reference.query(queries, max_distance=bound)
+        np.testing.assert_array_equal(indices, expected_indices)
+        np.testing.assert_allclose(distances, expected_distances, rtol=1e-12)
+        assert indices.dtype == np.int64 and distances.dtype == np.float64
+    assert (indices == -1).any() and (indices >= 0).any()  # the bound really cut some
+
+
+def test_kdtree_errors():
+    index = regpipe.create("index", "small-gicp-kdtree(num_threads=1)")
+    with pytest.raises(InputError, match="call build"):
+        index.query(np.zeros((1, 3)))
+    with pytest.raises(InputError, match="N x 3"):
+        index.build(np.zeros((4, 2)))
+
+
+def test_regpipe_icp_on_the_small_gicp_kdtree_matches_it_on_its_own_kdtree(small_pair):
+    source, target, truth = small_pair
+    ours = regpipe.Pipeline(index="small-gicp-kdtree", registrar="icp(max_iterations=100)").run(source, target)
+    reference = regpipe.Pipeline(index="kdtree", registrar="icp(max_iterations=100)").run(source, target)
+    assert ours.result.iterations == reference.result.iterations
+    np.testing.assert_allclose(ours.result.transform.matrix, reference.result.transform.matrix, atol=1e-12)
+
+
+def test_voxel_sampler_keeps_the_centroid_of_each_origin_aligned_voxel(bunny):
+    size = 0.004
+    out = regpipe.create("sampler", f"small-gicp-voxel(size={size})").sample(bunny, np.random.default_rng(0))
+    cells = np.floor(bunny.points / size).astype(np.int64)
+    _, voxel = np.unique(cells, axis=0, return_inverse=True)
+    voxel = voxel.ravel()
+    counts = np.bincount(voxel)
+    expected = np.stack([np.bincount(voxel, weights=bunny.points[:, j]) for j in range(3)], axis=1) / counts[:, None]
+    assert len(out) == len(expected)
+    np.testing.assert_allclose(np.unique(out.points, axis=0), np.unique(expected, axis=0), atol=1e-12)
+    again = regpipe.create("sampler", f"small-gicp-voxel(size={size})").sample(bunny, np.random.default_rng(1))
+    np.testing.assert_array_equal(again.points, out.points)  # one thread by default: repeatable
+
+
+def test_registrars_share_regpipes_parameter_names_and_report_iterations(small_pair):
+    icp = {p.name for p in regpipe.default_registry().lookup("registrar", "icp").component.params}
+    source, target, truth = small_pair
+    for name in REGISTRARS:
+        params = {p.name: p.default for p in regpipe.default_registry().lookup("registrar", name).component.params}
+        assert {"max_correspondence_distance", "max_iterations"} <= icp & set(params)
+        assert params["num_threads"] is None  # all cores
+        full = regpipe.create("registrar", name).register(source, target, RigidTransform.identity(), None)
+        assert angle_to(truth, full) < 0.05, name
+        assert full.converged and full.stop_reason == "small-motion" and full.iterations >= 1
+        one = regpipe.create("registrar", f"{name}(max_iterations=1)").register(
+            source, target, RigidTransform.identity(), None)
+        assert (one.iterations, one.converged, one.stop_reason) == (1, False, "max-iterations"), name
+        assert angle_to(truth, one) > angle_to(truth, full)
+
+
+def test_no_correspondences_within_the_bound_is_reported(small_pair):
+    source, target, _ = small_pair
+    for name in ("small-gicp-icp", "small-gicp-vgicp"):
+        result = regpipe.create("registrar", f"{name}(max_correspondence_distance=1e-9)").register(
+            source, target, RigidTransform.identity(), None)
+        assert result.stop_reason == "too-few-correspondences" and not result.converged
+        assert result.fitness == 0.0
+        np.testing.assert_array_equal(result.transform.matrix, np.eye(4))
+
+
+def test_fitness_and_rmse_are_measured_at_the_result_as_scipy_measures_them(small_pair):
+    source, target, truth = small_pair
+    half = target.select(np.flatnonzero(target.points[:, 0] < np.median(target.points[:, 0])))  # partial overlap
+    bound = 0.004
+    result = regpipe.create("registrar", f"small-gicp-gicp(max_correspondence_distance={bound})").register(
+        source, half, truth, None)
+    distances, _ = cKDTree(half.points).query(result.transform.apply(source.points), distance_upper_bound=bound)
+    inliers = distances[np.isfinite(distances)]
+    assert 0.3 < result.fitness < 0.8
+    assert result.fitness == pytest.approx(len(inliers) / len(source), abs=1e-12)
+    assert result.inlier_rmse == pytest.approx(np.sqrt(np.mean(inliers**2)), rel=1e-9)
+
+
+def test_vgicp_default_voxel_is_two_percent_of_the_target_diagonal(small_pair):
+    source, target, _ = small_pair
+    default = regpipe.create("registrar", "small-gicp-vgicp(num_threads=1)").register(
+        source, target, RigidTransform.identity(), None)
+    explicit = regpipe.create(
+        "registrar", f"small-gicp-vgicp(num_threads=1, voxel_resolution={0.02 * target.diagonal!r})"
+    ).register(source, target, RigidTransform.identity(), None)
+    other = regpipe.create(
+        "registrar", f"small-gicp-vgicp(num_threads=1, voxel_resolution={0.03 * target.diagonal!r})"
+    ).register(source, target, RigidTransform.identity(), None)
+    np.testing.assert_array_equal(default.transform.matrix, explicit.transform.matrix)
+    assert not np.array_equal(default.transform.matrix, other.transform.matrix)

@@ -80,10 +80,24 @@ def _check_ply_size(path: Path) -> None:
         raise InputError(f"{path}: PLY header promises at least {needed} bytes of data, the file holds {body}")
 
 
+_TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
+
+
+def _parse_ply(path: Path) -> plyfile.PlyData:
+    # Binary triangle meshes: memory-map with the list length known, which reads the Dragon's
+    # 871,414 faces at once instead of one by one (seconds); plyfile checks every length.
+    try:
+        return plyfile.PlyData.read(str(path), mmap="c", known_list_len=_TRIANGLES)
+    except plyfile.PlyElementParseError as exc:
+        if "unexpected list length" not in str(exc):
+            raise
+    with open(path, "rb") as stream:
+        return plyfile.PlyData.read(stream, mmap=False)
+
+
 def _read_ply(path: Path) -> PointCloud:
     _check_ply_size(path)
-    with open(path, "rb") as stream:
-        ply = plyfile.PlyData.read(stream, mmap=False)
+    ply = _parse_ply(path)
     try:
         vertex = ply["vertex"]
     except KeyError:
@@ -102,10 +116,14 @@ def _read_ply(path: Path) -> PointCloud:
         key = next((k for k in ("vertex_indices", "vertex_index") if k in (face.data.dtype.names or ())), None)
         if key is not None and len(face.data):
             lists = face[key]
-            lengths = np.fromiter((len(f) for f in lists), dtype=np.int64, count=len(lists))
-            if (lengths != 3).any():
-                raise InputError(f"{path}: only triangle faces are supported (found faces of {sorted(set(lengths))} vertices)")
-            faces = np.vstack(lists).astype(np.int64)
+            if lists.dtype != object:  # read with the known length: already an M x 3 array
+                faces = np.array(lists, dtype=np.int64)
+            else:
+                lengths = np.fromiter((len(f) for f in lists), dtype=np.int64, count=len(lists))
+                if (lengths != 3).any():
+                    raise InputError(
+                        f"{path}: only triangle faces are supported (found faces of {sorted(set(lengths.tolist()))} vertices)")
+                faces = np.vstack(lists).astype(np.int64)
     return _checked(path, points, normals, faces)
 
 

@@ -38,12 +38,20 @@ class NeighborIndex(Protocol):
     distance to, and row of, the nearest target point.  With ``max_distance``,
     points with no target point within that distance get distance ``inf`` and
     index ``-1``.  Which of several equidistant points is returned is unspecified.
+
+    ``hint``, when given, is a length-M int64 array of earlier answers for the
+    same query points (say, the previous ICP iteration's indices), ``-1`` where
+    there is none.  It may only make the search faster, never change its
+    answer: a wrong hint still gives the exact nearest neighbour.  Indexes that
+    cannot use hints accept and ignore them.  Callers should check that
+    ``query`` has a ``hint`` parameter before passing one, since indexes written
+    before it existed do not.
     """
 
     def build(self, points: np.ndarray) -> NeighborIndex: ...
 
     def query(
-        self, points: np.ndarray, max_distance: float | None = None
+        self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]: ...
 
 

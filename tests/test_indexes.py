@@ -6,7 +6,9 @@ from scipy.spatial import cKDTree
 import regpipe
 from regpipe import InputError
 
-INDEXES = ["kdtree", "brute", "brute(memory_mib=0.01)"]  # the last forces many small blocks
+# brute(memory_mib=0.01) forces many small batches; warm-kdtree(leafsize=1) a deep tree of single points
+INDEXES = ["kdtree", "brute", "brute(memory_mib=0.01)", "delaunay", "warm-kdtree", "warm-kdtree(leafsize=1)"]
+HINTED = ["delaunay", "warm-kdtree", "warm-kdtree(leafsize=1)"]
 
 
 def reference(targets, queries):
@@ -69,7 +71,7 @@ def test_agree_with_reference_on_clouds_with_duplicates(n_targets, n_queries, se
         np.testing.assert_allclose(np.linalg.norm(targets[i] - queries, axis=1), ref_d, atol=1e-12)
 
 
-@pytest.mark.parametrize("spec", ["kdtree", "brute"])
+@pytest.mark.parametrize("spec", ["kdtree", "brute", "delaunay", "warm-kdtree"])
 def test_errors(spec):
     index = regpipe.create("index", spec)
     with pytest.raises(InputError, match="build"):
@@ -83,3 +85,138 @@ def test_errors(spec):
         index.query(np.array([[np.nan, 0.0, 0.0]]))
     with pytest.raises(InputError, match="max_distance"):
         index.query(np.zeros((1, 3)), max_distance=-1.0)
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_wrong_hints_still_give_the_exact_answer(spec):
+    rng = np.random.default_rng(2)
+    targets = rng.uniform(-1, 1, size=(2000, 3))
+    queries = rng.uniform(-1.5, 1.5, size=(500, 3))
+    ref_d, ref_i = reference(targets, queries)
+    index = regpipe.create("index", spec).build(targets)
+    worst = np.argmax(np.linalg.norm(targets[:, None] - queries[None, :50], axis=2), axis=0)  # farthest points
+    for hint in (
+        ref_i,  # right
+        rng.integers(-1, len(targets), size=len(queries)),  # random, some -1
+        np.full(len(queries), -1),  # none
+        np.r_[worst, rng.integers(0, len(targets), size=len(queries) - 50)],  # the worst possible start
+    ):
+        d, i = index.query(queries, hint=hint)
+        np.testing.assert_allclose(d, ref_d, rtol=1e-12, atol=1e-12)
+        assert (i == ref_i).all()
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_hints_follow_points_that_move(spec):
+    """The ICP pattern: each query's answer seeds its search after a small rigid motion."""
+    from scipy.spatial.transform import Rotation
+
+    targets = regpipe.datasets.load("stanford-bunny").points
+    rng = np.random.default_rng(3)
+    queries = targets[rng.choice(len(targets), 2000, replace=False)] + 0.003
+    index = regpipe.create("index", spec).build(targets)
+    hint = None
+    for step in range(4):
+        queries = Rotation.from_rotvec([0.0, 0.02, 0.01]).apply(queries - queries.mean(0)) + queries.mean(0)
+        d, i = index.query(queries, max_distance=0.01, hint=hint)
+        ref_d, ref_i = cKDTree(targets).query(queries, distance_upper_bound=0.01)
+        np.testing.assert_allclose(d, ref_d, rtol=1e-12)
+        assert ((i == -1) == np.isinf(ref_d)).all()
+        hint = i
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_queries_far_outside_the_hull(spec):
+    rng = np.random.default_rng(4)
+    targets = rng.normal(size=(1500, 3))
+    queries = rng.normal(size=(300, 3)) * 1e3 + rng.choice([-1e4, 1e4], size=(300, 3))
+    ref_d, ref_i = reference(targets, queries)
+    d, i = regpipe.create("index", spec).build(targets).query(queries)
+    np.testing.assert_allclose(d, ref_d, rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(targets[i] - queries, axis=1), ref_d, rtol=1e-12)
+
+
+def _flat_cloud(rng, n, dims):
+    """n points spanning a plane (dims=2), a line (1) or a point (0), turned and moved off the axes."""
+    from scipy.spatial.transform import Rotation
+
+    coords = np.zeros((n, 3))
+    coords[:, :dims] = rng.uniform(-1, 1, size=(n, dims))
+    return Rotation.from_rotvec(rng.normal(size=3)).apply(coords) + rng.normal(size=3) * 10
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 300), st.integers(0, 2), st.integers(0, 2**32 - 1), st.booleans())
+def test_agree_with_reference_on_flat_clouds(n_targets, dims, seed, duplicate):
+    rng = np.random.default_rng(seed)
+    targets = _flat_cloud(rng, n_targets, dims)
+    if duplicate:
+        targets = np.vstack([targets, targets[: n_targets // 2]])
+    queries = np.vstack([
+        targets[rng.integers(0, len(targets), 20)] + rng.normal(scale=1e-3, size=(20, 3)),  # just off the cloud
+        rng.normal(scale=5, size=(20, 3)) + targets.mean(axis=0),  # well off its plane or line
+    ])
+    ref_d, _ = reference(targets, queries)
+    for spec in INDEXES:
+        index = regpipe.create("index", spec).build(targets)
+        for hint in (None, rng.integers(-1, len(targets), size=len(queries))):
+            d, i = index.query(queries, hint=hint)
+            np.testing.assert_allclose(d, ref_d, rtol=1e-9, atol=1e-12, err_msg=spec)
+            np.testing.assert_allclose(np.linalg.norm(targets[i] - queries, axis=1), ref_d, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_bad_hints_are_refused(spec):
+    index = regpipe.create("index", spec).build(np.eye(3))
+    queries = np.zeros((2, 3))
+    with pytest.raises(InputError, match="hint"):
+        index.query(queries, hint=np.array([0, 3]))  # beyond the target
+    with pytest.raises(InputError, match="hint"):
+        index.query(queries, hint=np.array([0, -2]))
+    with pytest.raises(InputError, match="hint"):
+        index.query(queries, hint=np.array([0]))  # one per query point
+    with pytest.raises(InputError, match="hint"):
+        index.query(queries, hint=np.array([0.0, 1.0]))
+
+
+class RecordingIndex:
+    """A real warm-kdtree that also keeps the hints it was given."""
+
+    def __init__(self):
+        self.inner = regpipe.create("index", "warm-kdtree")
+        self.hints = []
+
+    def build(self, points):
+        self.inner.build(points)
+        return self
+
+    def query(self, points, max_distance=None, hint=None):
+        self.hints.append(None if hint is None else hint.copy())
+        return self.inner.query(points, max_distance, hint=hint)
+
+
+class IndexWithoutHints:
+    """An index written against the protocol before hints existed."""
+
+    def build(self, points):
+        self.tree = cKDTree(points)
+        return self
+
+    def query(self, points, max_distance=None):
+        d, i = self.tree.query(points, distance_upper_bound=np.inf if max_distance is None else max_distance)
+        i[np.isinf(d)] = -1
+        return d, i.astype(np.int64)
+
+
+def test_icp_passes_last_iterations_answers_as_hints(bunny):
+    from conftest import moved
+
+    target = bunny.transformed(moved(10.0, 0.01, bunny.diagonal))
+    icp = regpipe.create("registrar", f"icp(max_iterations=5, max_correspondence_distance={0.05 * bunny.diagonal})")
+    index = RecordingIndex().build(target.points)
+    result = icp.register(bunny, target, regpipe.RigidTransform.identity(), index)
+    assert index.hints[0] is None
+    for hint, record in zip(index.hints[1:], result.history):
+        assert hint.shape == (len(bunny),) and np.count_nonzero(hint >= 0) == record.correspondences
+    old = icp.register(bunny, target, regpipe.RigidTransform.identity(), IndexWithoutHints().build(target.points))
+    np.testing.assert_allclose(old.transform.matrix, result.transform.matrix, atol=1e-12)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import inspect
 import time
 
 import attrs
 import numpy as np
+from numba import njit, prange
 
 from regpipe.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.builtins._validators import at_least_one, non_negative, positive
@@ -17,6 +19,55 @@ from regpipe.hookspecs import hookimpl
 from regpipe.protocols import NeighborIndex
 from regpipe.result import IterationRecord, RegistrationResult
 from regpipe.transform import RigidTransform
+
+
+@njit(parallel=True, cache=True)
+def _move(points, rotation, translation, out):
+    """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries)."""
+    for i in prange(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for r in range(3):
+            out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
+
+
+@njit(parallel=True, cache=True)
+def _pairs(moved, target, indices, distances):
+    """The kept pairs (index >= 0), as two K x 3 column-major arrays, and the sum of their squared distances.
+
+    Column-major because the fit and the motion check reduce over rows, which
+    numpy does several times faster on contiguous columns.
+    """
+    m = indices.shape[0]
+    chunks = min(m, 64)
+    kept = np.zeros(chunks + 1, np.int64)
+    squares = 0.0
+    for c in prange(chunks):
+        for i in range(c * m // chunks, (c + 1) * m // chunks):
+            if indices[i] >= 0:
+                kept[c + 1] += 1
+                squares += distances[i] * distances[i]
+    offsets = np.cumsum(kept)
+    source_pairs = np.empty((3, offsets[-1])).T
+    target_pairs = np.empty((3, offsets[-1])).T
+    for c in prange(chunks):
+        k = offsets[c]
+        for i in range(c * m // chunks, (c + 1) * m // chunks):
+            j = indices[i]
+            if j >= 0:
+                for d in range(3):
+                    source_pairs[k, d] = moved[i, d]
+                    target_pairs[k, d] = target[j, d]
+                k += 1
+    return source_pairs, target_pairs, squares
+
+
+def takes_hint(index: NeighborIndex) -> bool:
+    """Whether ``index.query`` accepts the ``hint`` keyword (indexes older than it do not)."""
+    try:
+        parameters = inspect.signature(index.query).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "hint" or p.kind is p.VAR_KEYWORD for p in parameters)
 
 
 @attrs.frozen
@@ -65,17 +116,26 @@ class PointToPointICP:
         )
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
         history: list[IterationRecord] = []
+        moved = np.empty_like(src)  # one buffer for every iteration's moved source
+        # Last iteration's answers start this iteration's searches, for indexes that take hints.
+        hinted = takes_hint(index)
+        hint = None
 
         def measure(iteration: int, motion: float = 0.0) -> tuple[State, np.ndarray, np.ndarray]:
-            moved = src @ rotation.T + translation
-            distances, indices = index.query(moved, self.max_correspondence_distance)
-            valid = indices >= 0
-            count = int(valid.sum())
-            rmse = float(np.sqrt(np.mean(distances[valid] ** 2))) if count else 0.0
+            nonlocal hint
+            _move(src, rotation, translation, moved)
+            if hinted:
+                distances, indices = index.query(moved, self.max_correspondence_distance, hint=hint)
+                hint = indices
+            else:
+                distances, indices = index.query(moved, self.max_correspondence_distance)
+            paired_src, paired_dst, squares = _pairs(moved, dst, indices, distances)
+            count = len(paired_src)
+            rmse = float(np.sqrt(squares / count)) if count else 0.0
             fitness = count / len(src)
             transform = RigidTransform.from_rotation_translation(rotation, translation)
             history.append(IterationRecord(iteration, time.perf_counter() - start, rmse, fitness, count, transform))
-            return State(iteration, rmse, fitness, motion), moved[valid], dst[indices[valid]]
+            return State(iteration, rmse, fitness, motion), paired_src, paired_dst
 
         state, paired_src, paired_dst = measure(0)
         stop_reason = None

@@ -1,0 +1,449 @@
+"""Compiled loops of the Lloyd sampler (numba), each a single pass over the points or the sites.
+
+Imported on first use of the sampler, so loading the plugin does not pay numba's start-up.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True)
+def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbours, radius):
+    """Move every sample to its nearest site, looking only near the site it had; in place.
+
+    Three bounds settle a sample without a full search:
+
+    - ``second[i]`` is a lower bound on the sample's distance to every site but its
+      own, from its last assignment; no site has moved more than ``slack`` since, so
+      ``second[i] - slack`` still is one (Hamerly's bound).  A sample no farther from
+      its own site than that keeps it.
+    - A sample within half the distance from its site to the site's nearest other
+      site keeps it too (Elkan's bound).
+    - Otherwise the site's graph neighbours are searched: ``neighbours[s]`` lists
+      sites near s, and every site outside the list lies at least ``radius[s]`` from
+      s, so at least ``radius[s] - |p - s|`` from the sample p.  The best in the list
+      is the nearest whenever it is within that distance.
+
+    Returns a mask of the samples none of the bounds settled: they need a full search.
+    """
+    count = samples.shape[0]
+    width = neighbours.shape[1]
+    half_gap = np.empty(sites.shape[0])
+    for a in prange(sites.shape[0]):
+        gap = radius[a]
+        for k in range(width):
+            s = neighbours[a, k]
+            if s != a:
+                dx, dy, dz = sites[s, 0] - sites[a, 0], sites[s, 1] - sites[a, 1], sites[s, 2] - sites[a, 2]
+                gap = min(gap, math.sqrt(dx * dx + dy * dy + dz * dz))
+        half_gap[a] = 0.5 * gap
+    unsure = np.zeros(count, dtype=np.bool_)
+    for i in prange(count):
+        x, y, z = samples[i, 0], samples[i, 1], samples[i, 2]
+        own = site_of[i]
+        dx, dy, dz = x - sites[own, 0], y - sites[own, 1], z - sites[own, 2]
+        own_d2 = dx * dx + dy * dy + dz * dz
+        to_own = math.sqrt(own_d2)
+        lower = max(second[i] - slack, 2.0 * half_gap[own] - to_own)
+        if to_own <= lower:
+            distance2[i] = own_d2
+            second[i] = lower
+            continue
+        best, best_d2, next_d2 = own, own_d2, np.inf
+        for k in range(width):
+            s = neighbours[own, k]
+            if s == own:
+                continue
+            dx, dy, dz = x - sites[s, 0], y - sites[s, 1], z - sites[s, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best_d2:
+                best, best_d2, next_d2 = s, d2, best_d2
+            elif d2 < next_d2:
+                next_d2 = d2
+        outside = radius[own] - to_own
+        site_of[i] = best
+        distance2[i] = best_d2
+        if math.sqrt(best_d2) > outside:
+            unsure[i] = True
+            second[i] = 0.0
+        else:
+            second[i] = min(math.sqrt(next_d2), outside)
+    return unsure
+
+
+@njit(cache=True)
+def damp_steps(sites, new, last_step, scale):
+    """Damp the steps from ``sites`` to ``new`` in place; return each site's step length.
+
+    A step against the site's last (non-zero) step halves the site's step size, any
+    other step doubles it back, up to a full step.
+    """
+    moved = np.zeros(sites.shape[0])
+    for s in range(sites.shape[0]):
+        sx, sy, sz = new[s, 0] - sites[s, 0], new[s, 1] - sites[s, 1], new[s, 2] - sites[s, 2]
+        if sx == 0.0 and sy == 0.0 and sz == 0.0:
+            continue
+        if sx * last_step[s, 0] + sy * last_step[s, 1] + sz * last_step[s, 2] < 0.0:
+            scale[s] *= 0.5
+        else:
+            scale[s] = min(1.0, 2.0 * scale[s])
+        if scale[s] < 1.0:
+            sx, sy, sz = sx * scale[s], sy * scale[s], sz * scale[s]
+            new[s, 0], new[s, 1], new[s, 2] = sites[s, 0] + sx, sites[s, 1] + sy, sites[s, 2] + sz
+        last_step[s, 0], last_step[s, 1], last_step[s, 2] = sx, sy, sz
+        moved[s] = math.sqrt(sx * sx + sy * sy + sz * sz)
+    return moved
+
+
+@njit(cache=True)
+def advance(sites, new, drift):
+    """Move ``sites`` to ``new`` in place, adding each move to ``drift``; return the longest move."""
+    longest = 0.0
+    for s in range(sites.shape[0]):
+        dx, dy, dz = new[s, 0] - sites[s, 0], new[s, 1] - sites[s, 1], new[s, 2] - sites[s, 2]
+        step = math.sqrt(dx * dx + dy * dy + dz * dz)
+        drift[s] += step
+        longest = max(longest, step)
+        sites[s, 0], sites[s, 1], sites[s, 2] = new[s, 0], new[s, 1], new[s, 2]
+    return longest
+
+
+CHUNKS = 4  # fixed, so that sums come out bit-identical whatever the number of threads
+
+
+@njit(parallel=True, cache=True)
+def cell_centroids(samples, weights, site_of, sites):
+    """Weighted centroid of each site's cell (the site itself for a weightless cell), and which cells hold weight."""
+    count, size = sites.shape[0], samples.shape[0]
+    step = (size + CHUNKS - 1) // CHUNKS
+    partial = np.zeros((CHUNKS, count, 4))
+    for c in prange(CHUNKS):
+        for i in range(c * step, min(size, (c + 1) * step)):
+            s, w = site_of[i], weights[i]
+            partial[c, s, 0] += w * samples[i, 0]
+            partial[c, s, 1] += w * samples[i, 1]
+            partial[c, s, 2] += w * samples[i, 2]
+            partial[c, s, 3] += w
+    new = sites.copy()
+    filled = np.zeros(count, dtype=np.bool_)
+    for s in prange(count):
+        x, y, z, mass = 0.0, 0.0, 0.0, 0.0
+        for c in range(CHUNKS):
+            x += partial[c, s, 0]
+            y += partial[c, s, 1]
+            z += partial[c, s, 2]
+            mass += partial[c, s, 3]
+        if mass > 0.0:
+            filled[s] = True
+            new[s, 0], new[s, 1], new[s, 2] = x / mass, y / mass, z / mass
+    return new, filled
+
+
+@njit(parallel=True, cache=True)
+def project_sites(sites, closest, filled, mode, plane_of, plane_centres, plane_normals, inputs, origin):
+    """Put each filled cell's site back on the surface, in place.
+
+    ``closest[s]`` is the cell's sample nearest the site.  ``mode`` 1: onto that
+    sample's plane (``plane_centres``, ``plane_normals``); 2: onto its input point.
+    """
+    for s in prange(sites.shape[0]):
+        i = closest[s]
+        if not filled[s] or i < 0:
+            continue
+        if mode == 1:
+            q = plane_of[i]
+            offset = 0.0
+            for j in range(3):
+                offset += (sites[s, j] - plane_centres[q, j]) * plane_normals[q, j]
+            for j in range(3):
+                sites[s, j] -= offset * plane_normals[q, j]
+        else:
+            o = origin[i]
+            for j in range(3):
+                sites[s, j] = inputs[o, j]
+
+
+@njit(parallel=True, cache=True)
+def closest_in_cell(samples, site_of, points):
+    """For each site, its cell's sample closest to ``points[site]`` (-1 for an empty cell)."""
+    count, size = points.shape[0], samples.shape[0]
+    step = (size + CHUNKS - 1) // CHUNKS
+    best = np.full((CHUNKS, count), -1, dtype=np.int64)
+    best_d2 = np.full((CHUNKS, count), np.inf)
+    for c in prange(CHUNKS):
+        for i in range(c * step, min(size, (c + 1) * step)):
+            s = site_of[i]
+            dx = samples[i, 0] - points[s, 0]
+            dy = samples[i, 1] - points[s, 1]
+            dz = samples[i, 2] - points[s, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best_d2[c, s]:
+                best_d2[c, s] = d2
+                best[c, s] = i
+    closest = np.empty(count, dtype=np.int64)
+    for s in prange(count):
+        i, top = best[0, s], best_d2[0, s]
+        for c in range(1, CHUNKS):
+            if best_d2[c, s] < top:
+                i, top = best[c, s], best_d2[c, s]
+        closest[s] = i
+    return closest
+
+
+@njit(parallel=True, cache=True)
+def neighbourhood_frames(points, neighbours):
+    """Centroid, eigenvalues (descending) and eigenvectors (rows) of each point's neighbourhood covariance."""
+    count, k = neighbours.shape
+    centres = np.empty((count, 3))
+    values = np.empty((count, 3))
+    frames = np.empty((count, 3, 3))
+    for i in prange(count):
+        c = np.zeros(3)
+        for j in range(k):
+            c += points[neighbours[i, j]]
+        c /= k
+        a = np.zeros((3, 3))
+        for j in range(k):
+            d = points[neighbours[i, j]] - c
+            for r in range(3):
+                for q in range(3):
+                    a[r, q] += d[r] * d[q]
+        a /= k
+        centres[i] = c
+        lam, vec = symmetric_eigen(a)
+        values[i] = lam
+        frames[i] = vec
+    return centres, values, frames
+
+
+@njit(cache=True)
+def symmetric_eigen(a):
+    """Eigenvalues (descending) and orthonormal eigenvectors (rows) of a symmetric 3 x 3 matrix.
+
+    Closed form (trigonometric solution of the characteristic cubic); a repeated
+    eigenvalue gets an arbitrary orthonormal basis of its eigenspace.
+    """
+    lam = np.zeros(3)
+    vec = np.eye(3)
+    p1 = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    q = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    p2 = (a[0, 0] - q) ** 2 + (a[1, 1] - q) ** 2 + (a[2, 2] - q) ** 2 + 2.0 * p1
+    p = math.sqrt(p2 / 6.0)
+    if p == 0.0:  # a multiple of the identity
+        lam[:] = q
+        return lam, vec
+    b = (a - q * np.eye(3)) / p
+    r = (
+        b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
+        - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
+        + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0])
+    ) / 2.0
+    r = min(1.0, max(-1.0, r))
+    phi = math.acos(r) / 3.0
+    lam[0] = q + 2.0 * p * math.cos(phi)
+    lam[2] = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    lam[1] = 3.0 * q - lam[0] - lam[2]
+    # the eigenvector of the most separated eigenvalue first, from a cross product of two rows of (a - lam I)
+    spread_low, spread_high = lam[1] - lam[2], lam[0] - lam[1]
+    first = 2 if spread_low >= spread_high else 0
+    v = _null_vector(a, lam[first])
+    vec[first] = v
+    # the other two span the plane orthogonal to v; take the one of lam[1] from (a - lam[1] I) restricted to it
+    u = _any_orthogonal(v)
+    w = np.cross(v, u)
+    # 2 x 2 problem in the (u, w) basis
+    au, aw = a @ u, a @ w
+    m00, m01, m11 = u @ au, u @ aw, w @ aw
+    angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
+    e = math.cos(angle) * u + math.sin(angle) * w
+    f = -math.sin(angle) * u + math.cos(angle) * w
+    ve, vf = e @ (a @ e), f @ (a @ f)
+    if ve < vf:
+        e, f, ve, vf = f, e, vf, ve
+    if first == 2:
+        vec[0], vec[1] = e, f
+        lam[0], lam[1] = ve, vf
+    else:
+        vec[1], vec[2] = e, f
+        lam[1], lam[2] = ve, vf
+    return lam, vec
+
+
+@njit(cache=True)
+def _null_vector(a, value):
+    m = a - value * np.eye(3)
+    c0 = np.cross(m[0], m[1])
+    c1 = np.cross(m[0], m[2])
+    c2 = np.cross(m[1], m[2])
+    n0, n1, n2 = c0 @ c0, c1 @ c1, c2 @ c2
+    best, norm = c0, n0
+    if n1 > norm:
+        best, norm = c1, n1
+    if n2 > norm:
+        best, norm = c2, n2
+    if norm == 0.0:  # rank <= 1: any vector orthogonal to the non-zero row
+        row = m[0]
+        for r in range(1, 3):
+            if m[r] @ m[r] > row @ row:
+                row = m[r]
+        if row @ row == 0.0:
+            return np.array([0.0, 0.0, 1.0])
+        return _any_orthogonal(row / math.sqrt(row @ row))
+    return best / math.sqrt(norm)
+
+
+@njit(cache=True)
+def _any_orthogonal(v):
+    axis = np.zeros(3)
+    axis[np.argmin(np.abs(v))] = 1.0
+    u = np.cross(v, axis)
+    return u / math.sqrt(u @ u)
+
+
+@njit(cache=True)
+def farthest_points(samples, count, start, low, high):
+    """Rows of ``count`` samples in farthest-point order from ``start`` (each the farthest from those before),
+    and for every sample the position in that order of the chosen sample nearest to it.
+
+    Distances to the chosen set live per sample; a uniform grid over the box
+    ``low``..``high`` limits each update to the cells that the new point can bring
+    closer (samples outside the box go to its border cells, which reach to infinity),
+    and a max-tree over the occupied cells finds the next farthest sample.  Chosen
+    samples are marked -1 so that coincident samples are still taken once each.
+    """
+    size = samples.shape[0]
+    extent = high - low
+    floor_extent = max(extent.max() * 1e-3, 1e-300)
+    volume = 1.0
+    for j in range(3):
+        volume *= max(extent[j], floor_extent)
+    edge = (volume / size) ** (1.0 / 3.0)
+    if not edge > 0.0:  # every sample at one spot (or a box too small to measure)
+        edge = 1.0
+    dims = np.empty(3, np.int64)
+    for j in range(3):
+        dims[j] = int(extent[j] / edge) + 1
+    cell = np.empty(size, np.int64)
+    for i in range(size):
+        c = 0
+        for j in range(3):
+            q = min(max(int(math.floor((samples[i, j] - low[j]) / edge)), 0), dims[j] - 1)
+            c = c * dims[j] + q
+        cell[i] = c
+    cells = dims[0] * dims[1] * dims[2]
+    order = np.argsort(cell, kind="mergesort")
+    start_of = np.zeros(cells + 1, np.int64)
+    for i in range(size):
+        start_of[cell[i] + 1] += 1
+    for c in range(cells):
+        start_of[c + 1] += start_of[c]
+    # max-tree over the occupied cells
+    slot = np.full(cells, -1, np.int64)
+    occupied = 0
+    for c in range(cells):
+        if start_of[c + 1] > start_of[c]:
+            slot[c] = occupied
+            occupied += 1
+    leaves = 1
+    while leaves < occupied:
+        leaves *= 2
+    tree = np.full(2 * leaves, -np.inf)
+    owner = np.empty(occupied, np.int64)
+    for c in range(cells):
+        if slot[c] >= 0:
+            owner[slot[c]] = c
+            tree[leaves + slot[c]] = np.inf
+    for node in range(leaves - 1, 0, -1):
+        tree[node] = max(tree[2 * node], tree[2 * node + 1])
+    distance = np.full(size, np.inf)
+    nearest = np.zeros(size, np.int64)
+    chosen = np.empty(count, np.int64)
+    pick = start
+    for t in range(count):
+        chosen[t] = pick
+        x0, x1, x2 = samples[pick, 0], samples[pick, 1], samples[pick, 2]
+        reach = tree[1]  # no sample is farther than this from the chosen set
+        lo0, hi0 = _slab_range(x0, reach, low[0], edge, dims[0])
+        lo1, hi1 = _slab_range(x1, reach, low[1], edge, dims[1])
+        lo2, hi2 = _slab_range(x2, reach, low[2], edge, dims[2])
+        for a in range(lo0, hi0 + 1):
+            g0 = _gap(x0, low[0], edge, a, dims[0])
+            for b in range(lo1, hi1 + 1):
+                g1 = _gap(x1, low[1], edge, b, dims[1])
+                row = (a * dims[1] + b) * dims[2]
+                for d in range(lo2, hi2 + 1):
+                    c = row + d
+                    s = slot[c]
+                    if s < 0:
+                        continue
+                    g2 = _gap(x2, low[2], edge, d, dims[2])
+                    current = tree[leaves + s]
+                    if g0 * g0 + g1 * g1 + g2 * g2 >= current * current and current < np.inf:
+                        continue  # the whole cell is at least as close to the chosen set already
+                    top = -np.inf
+                    for r in range(start_of[c], start_of[c + 1]):
+                        i = order[r]
+                        if distance[i] >= 0.0:
+                            e0, e1, e2 = samples[i, 0] - x0, samples[i, 1] - x1, samples[i, 2] - x2
+                            gap = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                            if gap < distance[i]:
+                                distance[i] = gap
+                                nearest[i] = t
+                        if distance[i] > top:
+                            top = distance[i]
+                    if top != current:
+                        node = leaves + s
+                        tree[node] = top
+                        node //= 2
+                        while node >= 1:
+                            tree[node] = max(tree[2 * node], tree[2 * node + 1])
+                            node //= 2
+        distance[pick] = -1.0
+        nearest[pick] = t
+        s = slot[cell[pick]]
+        top = -np.inf
+        c = owner[s]
+        for r in range(start_of[c], start_of[c + 1]):
+            if distance[order[r]] > top:
+                top = distance[order[r]]
+        node = leaves + s
+        tree[node] = top
+        node //= 2
+        while node >= 1:
+            tree[node] = max(tree[2 * node], tree[2 * node + 1])
+            node //= 2
+        if t + 1 == count:
+            break
+        node = 1
+        while node < leaves:
+            node = 2 * node if tree[2 * node] >= tree[2 * node + 1] else 2 * node + 1
+        c = owner[node - leaves]
+        best = -np.inf
+        for r in range(start_of[c], start_of[c + 1]):
+            i = order[r]
+            if distance[i] > best:
+                best = distance[i]
+                pick = i
+    return chosen, nearest
+
+
+@njit(cache=True)
+def _gap(x, low, edge, index, cells):
+    """Distance along one axis from x to grid slab ``index`` (border slabs reach to infinity)."""
+    below = low + index * edge if index > 0 else -np.inf
+    above = low + (index + 1) * edge if index < cells - 1 else np.inf
+    return max(0.0, below - x, x - above)
+
+
+@njit(cache=True)
+def _slab_range(x, reach, low, edge, cells):
+    """First and last grid slab along one axis within ``reach`` of x."""
+    if not reach < np.inf:
+        return 0, cells - 1
+    first = int(math.floor((x - reach - low) / edge))
+    last = int(math.floor((x + reach - low) / edge))
+    return min(max(first, 0), cells - 1), max(min(last, cells - 1), 0)

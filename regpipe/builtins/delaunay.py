@@ -1,0 +1,283 @@
+"""The delaunay index: exact nearest neighbours by greedy walks on a Delaunay triangulation.
+
+A site is the nearest site of a query exactly when none of its Delaunay
+neighbours is closer (its Voronoi cell is bounded by the bisectors with those
+neighbours alone).  So walking from any start vertex to a closer neighbour
+until there is none ends at the exact nearest neighbour, for queries inside
+or outside the convex hull.  A good start makes the walk short: the hint (last
+iteration's answer, inside ICP), else the nearest of a few hundred vertices
+spread over the cloud.
+
+The triangulation is scipy's Qhull, on the distinct points, centred and scaled,
+in the frame of their principal axes.  Points flat to within
+``flat_tolerance`` of the extent in some axis are triangulated in fewer
+dimensions (a plane, a line): for such points the nearest neighbour in space is
+the nearest neighbour of the query's projection.  Duplicates map to one vertex;
+the rare points Qhull leaves out for precision are checked against every query
+directly, so the answer stays exact.
+"""
+
+from __future__ import annotations
+
+import math
+
+import attrs
+import numpy as np
+from numba import njit, prange
+from scipy.spatial import Delaunay, QhullError
+
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
+from regpipe.builtins._validators import non_negative
+from regpipe.component import Component
+from regpipe.errors import InputError
+from regpipe.hookspecs import hookimpl
+
+#: Relative thickness below which Qhull's triangulation can no longer be trusted to be Delaunay.
+_THINNEST = 1e-11
+#: Vertices, spread at random, tried as starts for queries without a hint.
+_SEEDS = 256
+
+
+@njit(cache=True)
+def _squared(queries, j, sites, u):
+    dx, dy, dz = queries[j, 0] - sites[u, 0], queries[j, 1] - sites[u, 1], queries[j, 2] - sites[u, 2]
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(parallel=True, cache=True)
+def _walk(sites, indptr, neighbours, seeds, left_out, site_plane, query_plane, query_off, stray, queries, start,
+          nearest, distances):
+    """Greedy walk per query from ``start`` (-1: the nearest seed), then the left-out sites.
+
+    For a cloud triangulated in fewer dimensions (a plane or a line),
+    ``site_plane`` and ``query_plane`` hold the in-plane coordinates of sites
+    and queries, ``query_off`` each query's distance from the plane and
+    ``stray`` the largest distance of a site from it; otherwise they are
+    empty.  The walk then ends near the nearest site in space, and the sites
+    that could still be nearer lie in a small disc around it, searched exactly.
+    """
+    for j in prange(queries.shape[0]):
+        v = start[j]
+        if v < 0:
+            best2 = np.inf
+            for s in seeds:
+                d2 = _squared(queries, j, sites, s)
+                if d2 < best2:
+                    best2, v = d2, s
+        d_v = _squared(queries, j, sites, v)
+        while True:
+            step, d_step = v, d_v
+            for k in range(indptr[v], indptr[v + 1]):
+                d2 = _squared(queries, j, sites, neighbours[k])
+                if d2 < d_step:
+                    step, d_step = neighbours[k], d2
+            if step == v:
+                break
+            v, d_v = step, d_step
+        if site_plane.shape[0]:
+            # A site p beats v only if |q_plane - p_plane|^2 < d_v - (off - stray)^2; those sites form a
+            # connected piece of the Delaunay graph around v (each walks down to v inside the disc).
+            gap = max(query_off[j] - stray, 0.0)
+            frontier = [v]
+            seen = {v}
+            while frontier:
+                w = frontier.pop()
+                for k in range(indptr[w], indptr[w + 1]):
+                    u = neighbours[k]
+                    if u in seen:
+                        continue
+                    planar = 0.0
+                    for c in range(site_plane.shape[1]):
+                        planar += (query_plane[j, c] - site_plane[u, c]) ** 2
+                    if planar <= (d_v - gap * gap) * (1.0 + 1e-12):
+                        seen.add(u)
+                        frontier.append(u)
+                        d2 = _squared(queries, j, sites, u)
+                        if d2 < d_v:
+                            v, d_v = u, d2
+        for u in left_out:
+            d2 = _squared(queries, j, sites, u)
+            if d2 < d_v:
+                v, d_v = u, d2
+        nearest[j] = v
+        distances[j] = math.sqrt(d_v)
+
+
+@attrs.frozen
+class _Triangulation:
+    sites: np.ndarray  # distinct target points, original coordinates
+    rows: np.ndarray  # a target row of each site
+    start_of_row: np.ndarray  # the vertex to start from for each target row (hints)
+    indptr: np.ndarray  # Delaunay neighbours of site i: neighbours[indptr[i]:indptr[i + 1]]
+    neighbours: np.ndarray
+    seeds: np.ndarray  # starts for queries without a hint
+    left_out: np.ndarray  # sites Qhull did not use as vertices
+    centre: np.ndarray
+    frame: np.ndarray  # 3 x dims: the principal axes kept, divided by the extent
+    plane: np.ndarray  # 3 x dims: the principal axes kept (fewer than 3 dimensions), else 3 x 0
+    off_plane: np.ndarray  # 3 x (3 - dims): the axes dropped
+    site_plane: np.ndarray  # sites in the plane's coordinates (fewer than 3 dimensions), else empty
+    stray: float  # largest distance of a site from the plane
+    line_order: np.ndarray | None  # 1 dimension: sites sorted along the line
+    line_coordinate: np.ndarray | None
+
+    @property
+    def dimensions(self) -> int:
+        return self.frame.shape[1]
+
+
+def triangulate(points: np.ndarray, flat_tolerance: float) -> _Triangulation:
+    sites, rows, site_of_row = np.unique(points, axis=0, return_index=True, return_inverse=True)
+    site_of_row = site_of_row.reshape(-1)
+    centre = sites.mean(axis=0)
+    centred = sites - centre
+    extent = float(np.abs(centred).max())
+    axes = np.linalg.eigh(centred.T @ centred)[1][:, ::-1]  # principal axes, widest first
+    thickness = np.abs(centred @ axes).max(axis=0) if len(sites) > 1 else np.zeros(3)
+    kept = thickness > flat_tolerance * extent if extent > 0 else np.zeros(3, dtype=bool)
+    dims = int(kept.sum())
+    frame = axes[:, kept] / (extent if extent > 0 else 1.0)
+    coords = centred @ frame
+    plane = axes[:, kept] if 0 < dims < 3 else np.zeros((3, 0))
+    off_plane = axes[:, ~kept]
+    site_plane = np.ascontiguousarray(centred @ plane) if 0 < dims < 3 else np.zeros((0, 0))
+    stray = float(np.linalg.norm(centred @ off_plane, axis=1).max()) if 0 < dims < 3 else 0.0
+    empty = np.zeros(0, dtype=np.int64)
+    line_order = line_coordinate = None
+    left_out, seeds = empty, np.zeros(1, dtype=np.int64)
+    if dims == 0:
+        indptr, neighbours = np.zeros(len(sites) + 1, dtype=np.int64), empty
+    elif dims == 1:
+        line_order = np.argsort(coords[:, 0], kind="stable")
+        line_coordinate = coords[line_order, 0]
+        # on a line the Delaunay neighbours are the next sites either side
+        indptr = np.zeros(len(sites) + 1, dtype=np.int64)
+        degree = np.full(len(sites), 2)
+        degree[line_order[[0, -1]]] = 1
+        indptr[1:] = np.cumsum(degree)
+        neighbours = np.empty(indptr[-1], dtype=np.int64)
+        fill = indptr[:-1].copy()
+        for a, b in ((line_order[:-1], line_order[1:]), (line_order[1:], line_order[:-1])):
+            neighbours[fill[a]] = b
+            fill[a] += 1
+    else:
+        try:
+            delaunay = Delaunay(coords)
+        except QhullError as exc:
+            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+            cause = next((line for line in lines if "error" in line), lines[0] if lines else "")
+            raise InputError(
+                f"delaunay build: Qhull could not triangulate the {len(sites)} distinct points ({cause}); "
+                f"flat or nearly flat clouds are handled when flat_tolerance (now {flat_tolerance:g}) "
+                "covers their thickness, or use the kdtree index"
+            ) from None
+        thinnest = float(thickness[kept].min())
+        if thinnest < _THINNEST * extent:
+            # Qhull succeeds on some such clouds but its triangulation is then no longer Delaunay.
+            raise InputError(
+                f"delaunay build: the cloud is {thinnest / extent:.3g} of its extent thick, too thin for an exact "
+                f"{dims}-D triangulation; use flat_tolerance >= {_THINNEST:g} so it is triangulated as flat"
+            )
+        indptr, neighbours = (a.astype(np.int64) for a in delaunay.vertex_neighbor_vertices)
+        # Qhull's point at infinity (option Qz, index len(sites)) may be listed too: not a site.
+        coplanar = delaunay.coplanar[delaunay.coplanar[:, 0] < len(sites)].astype(np.int64)
+        left_out = np.unique(coplanar[:, 0])
+        vertices = np.setdiff1d(np.arange(len(sites)), left_out)
+        seeds = np.random.default_rng(0).choice(vertices, size=min(len(vertices), _SEEDS), replace=False)
+    start_of_site = np.arange(len(sites), dtype=np.int64)
+    if len(left_out):  # a left-out site starts its walks at the vertex Qhull found nearest to it
+        start_of_site[coplanar[:, 0]] = np.where(coplanar[:, 2] < len(sites), coplanar[:, 2], seeds[0])
+    return _Triangulation(
+        sites=sites,
+        rows=rows.astype(np.int64),
+        start_of_row=start_of_site[site_of_row],
+        indptr=np.ascontiguousarray(indptr),
+        neighbours=np.ascontiguousarray(neighbours),
+        seeds=seeds.astype(np.int64),
+        left_out=left_out,
+        centre=centre,
+        frame=frame,
+        plane=plane,
+        off_plane=off_plane,
+        site_plane=site_plane,
+        stray=stray,
+        line_order=line_order,
+        line_coordinate=line_coordinate,
+    )
+
+
+def _cold_starts(tri: _Triangulation, queries: np.ndarray) -> np.ndarray:
+    """Start vertices for queries without hints: -1 asks the walk to start from the nearest seed.
+
+    (Point location by ``Delaunay.find_simplex`` would give better starts, but its first call
+    computes a transform for every simplex, which costs more than walking from a seed.)
+    """
+    if tri.dimensions == 0:
+        return np.zeros(len(queries), dtype=np.int64)
+    if tri.dimensions == 1:
+        coordinate = (queries - tri.centre) @ tri.frame[:, 0]
+        at = np.searchsorted(tri.line_coordinate, coordinate).clip(0, len(tri.line_order) - 1)
+        return tri.line_order[at]
+    return np.full(len(queries), -1, dtype=np.int64)
+
+
+@attrs.define
+class DelaunayIndex(Unbuilt):
+    """Exact 1-NN by greedy walks on scipy's Delaunay triangulation; uses hints as walk starts."""
+
+    flat_tolerance: float = attrs.field(
+        default=1e-10,
+        validator=non_negative,
+        metadata={"doc": "thickness (x extent) below which a cloud is triangulated as flat"},
+    )
+    _tri: _Triangulation | None = attrs.field(default=None, init=False, repr=False)
+
+    def build(self, points: np.ndarray) -> DelaunayIndex:
+        points = check_target(points, "delaunay build")
+        self._tri = triangulate(points, self.flat_tolerance)
+        return self
+
+    @property
+    def dimensions(self) -> int:
+        """Dimensions the target was triangulated in (3, or fewer for flat clouds)."""
+        self._require_built(self._tri)
+        return self._tri.dimensions
+
+    @property
+    def left_out(self) -> int:
+        """Distinct target points Qhull did not use as vertices (each query checks them directly)."""
+        self._require_built(self._tri)
+        return len(self._tri.left_out)
+
+    def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
+        tri = self._tri
+        self._require_built(tri)
+        queries = check_points(points, "delaunay query")
+        bound = check_max_distance(max_distance)
+        hint = check_hint(hint, len(queries), len(tri.start_of_row))
+        if hint is None:
+            start = _cold_starts(tri, queries)
+        else:
+            start = tri.start_of_row[hint]
+            cold = hint < 0
+            if cold.any():
+                start[cold] = _cold_starts(tri, queries[cold])
+        nearest = np.empty(len(queries), dtype=np.int64)
+        distances = np.empty(len(queries))
+        query_plane, query_off = np.zeros((0, 0)), np.zeros(0)
+        if len(tri.site_plane):
+            centred = queries - tri.centre
+            query_plane = np.ascontiguousarray(centred @ tri.plane)
+            query_off = np.linalg.norm(centred @ tri.off_plane, axis=1)
+        _walk(tri.sites, tri.indptr, tri.neighbours, tri.seeds, tri.left_out, tri.site_plane, query_plane, query_off,
+              tri.stray, queries, start, nearest, distances)
+        indices = tri.rows[nearest]
+        far = distances > bound
+        distances[far] = np.inf
+        indices[far] = -1
+        return distances, indices
+
+
+@hookimpl
+def regpipe_components():
+    return [Component("index", "delaunay", DelaunayIndex)]

@@ -1,0 +1,318 @@
+"""The warm-kdtree index: a kd-tree with tight node boxes, in numba, seeded by hints.
+
+Each node stores the bounding box of its own points (not the cell its splits
+define), so a query far from a surface prunes whole subtrees that a plain
+kd-tree would open; each leaf also stores a box along its points' principal
+axes, thin across a flat patch of surface, which rules out most leaves near a
+far query before their points are read.
+
+Every search starts in one leaf: the hint's (last iteration's answer, inside
+ICP), or else the leaf cell the query falls in.  Its nearest point bounds the
+nearest distance exactly; the search then climbs towards the root, searching
+the sibling subtrees still in reach, and stops once the ball of the best
+distance lies inside the current subtree's box.  With a good hint that happens
+a level or two up.  The answer is exact whatever the hint was.
+"""
+
+from __future__ import annotations
+
+import math
+
+import attrs
+import numpy as np
+from numba import njit, prange
+
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
+from regpipe.builtins._validators import at_least_one
+from regpipe.component import Component
+from regpipe.hookspecs import hookimpl
+
+
+@njit(cache=True)
+def _select(order, points, dim, lo, hi, k):
+    """Quickselect on order[lo:hi] by points[:, dim]: afterwards order[k] is the k-th smallest."""
+    hi -= 1
+    while hi > lo:
+        a = points[order[lo], dim]
+        b = points[order[(lo + hi) >> 1], dim]
+        c = points[order[hi], dim]
+        if (a <= b) == (b <= c):
+            pivot = b
+        elif (b <= a) == (a <= c):
+            pivot = a
+        else:
+            pivot = c
+        i, j = lo, hi
+        while i <= j:
+            while points[order[i], dim] < pivot:
+                i += 1
+            while points[order[j], dim] > pivot:
+                j -= 1
+            if i <= j:
+                order[i], order[j] = order[j], order[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            return
+
+
+@njit(parallel=True, cache=True)
+def _build(points, depth):
+    """A complete tree of the given depth; node k's children are 2k+1 and 2k+2.
+
+    Node k at level d holds sorted rows [k' n >> d, (k'+1) n >> d) with k' its
+    rank in the level, so leaves need no storage of their ranges.
+    """
+    n = points.shape[0]
+    order = np.arange(n)
+    internal = (1 << depth) - 1
+    boxes = np.empty((2 * internal + 1, 6))
+    split_dim = np.zeros(max(internal, 1), np.int64)
+    split_value = np.zeros(max(internal, 1))
+    for level in range(depth + 1):
+        first = (1 << level) - 1
+        for rank in prange(1 << level):
+            lo = (rank * n) >> level
+            hi = ((rank + 1) * n) >> level
+            low = np.full(3, np.inf)
+            high = np.full(3, -np.inf)
+            for i in range(lo, hi):
+                for c in range(3):
+                    v = points[order[i], c]
+                    low[c] = min(low[c], v)
+                    high[c] = max(high[c], v)
+            node = first + rank
+            boxes[node, :3] = low
+            boxes[node, 3:] = high
+            if level < depth:
+                dim = int(np.argmax(high - low))
+                mid = ((2 * rank + 1) * n) >> (level + 1)
+                _select(order, points, dim, lo, hi, mid)
+                split_dim[node] = dim
+                split_value[node] = points[order[mid], dim]
+    sorted_points = np.empty((n, 3))
+    position = np.empty(n, np.int64)
+    for i in prange(n):
+        sorted_points[i] = points[order[i]]
+        position[order[i]] = i
+    return order, position, boxes, split_dim, split_value, sorted_points
+
+
+@njit(cache=True)
+def _principal_axes(a):
+    """Orthonormal eigenvectors (rows) of a symmetric 3 x 3 matrix, by cyclic Jacobi rotations."""
+    a = a.copy()
+    v = np.eye(3)
+    for _ in range(10):
+        off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+        if off <= 1e-30 * (a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2):
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if a[p, q] == 0.0:
+                continue
+            theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):
+                akp, akq = a[k, p], a[k, q]
+                a[k, p], a[k, q] = c * akp - s * akq, s * akp + c * akq
+            for k in range(3):
+                apk, aqk = a[p, k], a[q, k]
+                a[p, k], a[q, k] = c * apk - s * aqk, s * apk + c * aqk
+            for k in range(3):
+                vkp, vkq = v[k, p], v[k, q]
+                v[k, p], v[k, q] = c * vkp - s * vkq, s * vkp + c * vkq
+    return v.T.copy()
+
+
+@njit(parallel=True, cache=True)
+def _oriented_boxes(sorted_points, depth):
+    """Per leaf: centre (3), principal axes (9, as rows), low and high extents along them (6).
+
+    The extents are widened by a hair so rounding never makes a box exclude its own points.
+    """
+    n = sorted_points.shape[0]
+    leaves = 1 << depth
+    frames = np.empty((leaves, 18))
+    for leaf in prange(leaves):
+        lo = (leaf * n) >> depth
+        hi = ((leaf + 1) * n) >> depth
+        centre = np.zeros(3)
+        for i in range(lo, hi):
+            for c in range(3):
+                centre[c] += sorted_points[i, c]
+        centre /= hi - lo
+        scatter = np.zeros((3, 3))
+        for i in range(lo, hi):
+            for r in range(3):
+                for c in range(3):
+                    scatter[r, c] += (sorted_points[i, r] - centre[r]) * (sorted_points[i, c] - centre[c])
+        axes = _principal_axes(scatter)
+        low = np.full(3, np.inf)
+        high = np.full(3, -np.inf)
+        for i in range(lo, hi):
+            for r in range(3):
+                projection = 0.0
+                for c in range(3):
+                    projection += axes[r, c] * (sorted_points[i, c] - centre[c])
+                low[r] = min(low[r], projection)
+                high[r] = max(high[r], projection)
+        hair = 1e-12 * (np.max(high - low) + np.max(np.abs(centre)))
+        frames[leaf, :3] = centre
+        frames[leaf, 3:12] = axes.ravel()
+        frames[leaf, 12:15] = low - hair
+        frames[leaf, 15:] = high + hair
+    return frames
+
+
+@njit(inline="always")
+def _oriented_distance2(frames, leaf, qx, qy, qz):
+    dx, dy, dz = qx - frames[leaf, 0], qy - frames[leaf, 1], qz - frames[leaf, 2]
+    total = 0.0
+    for r in range(3):
+        p = frames[leaf, 3 + 3 * r] * dx + frames[leaf, 4 + 3 * r] * dy + frames[leaf, 5 + 3 * r] * dz
+        gap = _gap(frames[leaf, 12 + r], frames[leaf, 15 + r], p)
+        total += gap * gap
+    return total
+
+
+@njit(inline="always")
+def _gap(low, high, x):
+    """Distance from x to the interval [low, high] (0 inside); written to compile without branches."""
+    a = low - x
+    b = x - high
+    g = a if a > b else b
+    return g if g > 0.0 else 0.0
+
+
+@njit(inline="always")
+def _box_distance2(boxes, node, qx, qy, qz):
+    dx = _gap(boxes[node, 0], boxes[node, 3], qx)
+    dy = _gap(boxes[node, 1], boxes[node, 4], qy)
+    dz = _gap(boxes[node, 2], boxes[node, 5], qz)
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(inline="always")
+def _inside(boxes, node, qx, qy, qz, r):
+    """Whether the ball of radius r about q lies inside the node's box."""
+    return (boxes[node, 0] <= qx - r and qx + r <= boxes[node, 3] and boxes[node, 1] <= qy - r
+            and qy + r <= boxes[node, 4] and boxes[node, 2] <= qz - r and qz + r <= boxes[node, 5])
+
+
+@njit(parallel=True, cache=True)
+def _query(sorted_points, order, position, boxes, frames, split_dim, split_value, depth, queries, bound2, hint,
+           distances, indices):
+    """Per query: scan the leaf of the hint (else the leaf cell the query is in), then climb.
+
+    Climbing from a node to its parent searches the sibling's subtree depth first, nearer
+    child first, skipping what the best distance so far rules out.  The climb stops once the
+    ball of that distance lies inside the node's box: every point outside the node's subtree
+    lies beyond the box, on the far side of some split plane.
+    """
+    n = sorted_points.shape[0]
+    internal = (1 << depth) - 1
+    use_hint = hint.shape[0] > 0
+    for j in prange(queries.shape[0]):
+        qx, qy, qz = queries[j, 0], queries[j, 1], queries[j, 2]
+        best, best2 = -1, bound2
+        if use_hint and hint[j] >= 0:
+            start = position[hint[j]]
+            leaf = (((start + 1) << depth) + n - 1) // n - 1
+        else:
+            node = 0
+            while node < internal:
+                node = 2 * node + (1 if queries[j, split_dim[node]] < split_value[node] else 2)
+            leaf = node - internal
+        for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
+            dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best2:
+                best2 = d2
+                best = i
+        stack = np.empty(depth + 2, np.int64)
+        stack_bound = np.empty(depth + 2)
+        node = internal + leaf
+        while node > 0 and not _inside(boxes, node, qx, qy, qz, math.sqrt(best2) * (1.0 + 1e-12)):
+            stack[0] = node + 1 if node & 1 else node - 1  # the sibling
+            stack_bound[0] = _box_distance2(boxes, stack[0], qx, qy, qz)
+            top = 1
+            while top > 0:
+                top -= 1
+                sub = stack[top]
+                if stack_bound[top] >= best2:  # the bound may have shrunk since the node was put aside
+                    continue
+                while sub < internal:  # down the nearer child; the other waits on the stack if in reach
+                    left = 2 * sub + 1
+                    d_left = _box_distance2(boxes, left, qx, qy, qz)
+                    d_right = _box_distance2(boxes, left + 1, qx, qy, qz)
+                    near, far, d_near, d_far = left, left + 1, d_left, d_right
+                    if d_right < d_left:
+                        near, far, d_near, d_far = left + 1, left, d_right, d_left
+                    if d_far < best2:
+                        stack[top] = far
+                        stack_bound[top] = d_far
+                        top += 1
+                    if d_near >= best2:
+                        sub = -1
+                        break
+                    sub = near
+                # a leaf: its oriented box, tight around a flat patch, often rules it out before its points
+                if sub < 0 or _oriented_distance2(frames, sub - internal, qx, qy, qz) >= best2:
+                    continue
+                first = ((sub - internal) * n) >> depth
+                for i in range(first, ((sub - internal + 1) * n) >> depth):
+                    dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 < best2:
+                        best2 = d2
+                        best = i
+            node = (node - 1) >> 1
+        if best >= 0:
+            distances[j] = math.sqrt(best2)
+            indices[j] = order[best]
+        else:
+            distances[j] = np.inf
+            indices[j] = -1
+
+
+@attrs.define
+class WarmKDTreeIndex(Unbuilt):
+    """kd-tree with tight node boxes (numba, all cores); uses hints as starting bounds."""
+
+    leafsize: int = attrs.field(default=16, validator=at_least_one, metadata={"doc": "points per leaf (at most)"})
+    _tree: tuple | None = attrs.field(default=None, init=False, repr=False)
+
+    def build(self, points: np.ndarray) -> WarmKDTreeIndex:
+        points = check_target(points, "warm-kdtree build")
+        depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
+        order, position, boxes, split_dim, split_value, sorted_points = _build(points, depth)
+        frames = _oriented_boxes(sorted_points, depth)
+        self._tree = (sorted_points, order, position, boxes, frames, split_dim, split_value, depth)
+        return self
+
+    def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
+        self._require_built(self._tree)
+        queries = check_points(points, "warm-kdtree query")
+        bound = check_max_distance(max_distance)
+        hint = check_hint(hint, len(queries), len(self._tree[0]))
+        # Accept a target exactly at max_distance, as the other indexes do: nudge the squared bound up.
+        bound2 = np.nextafter(bound * bound, np.inf)
+        distances = np.empty(len(queries))
+        indices = np.empty(len(queries), dtype=np.int64)
+        no_hint = np.empty(0, dtype=np.int64)
+        _query(*self._tree, queries, bound2, no_hint if hint is None else hint, distances, indices)
+        far = distances > bound
+        distances[far] = np.inf
+        indices[far] = -1
+        return distances, indices
+
+
+@hookimpl
+def regpipe_components():
+    return [Component("index", "warm-kdtree", WarmKDTreeIndex)]

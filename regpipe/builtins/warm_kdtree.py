@@ -60,12 +60,38 @@ def _select(order, points, dim, lo, hi, k):
             return
 
 
+@njit(cache=True)
+def _split(points, order, boxes, split_dim, split_value, depth, n, level, rank):
+    """Box node (level, rank) and, above the leaves, split its rows at their median along the widest axis."""
+    lo = (rank * n) >> level
+    hi = ((rank + 1) * n) >> level
+    low = np.full(3, np.inf)
+    high = np.full(3, -np.inf)
+    for i in range(lo, hi):
+        for c in range(3):
+            v = points[order[i], c]
+            low[c] = min(low[c], v)
+            high[c] = max(high[c], v)
+    node = (1 << level) - 1 + rank
+    boxes[node, :3] = low
+    boxes[node, 3:] = high
+    if level < depth:
+        dim = int(np.argmax(high - low))
+        mid = ((2 * rank + 1) * n) >> (level + 1)
+        _select(order, points, dim, lo, hi, mid)
+        split_dim[node] = dim
+        split_value[node] = points[order[mid], dim]
+
+
 @njit(parallel=True, cache=True)
 def _build(points, depth):
     """A complete tree of the given depth; node k's children are 2k+1 and 2k+2.
 
     Node k at level d holds sorted rows [k' n >> d, (k'+1) n >> d) with k' its
-    rank in the level, so leaves need no storage of their ranges.
+    rank in the level, so leaves need no storage of their ranges.  The top
+    levels are split in turn, then each of their subtrees is built whole by one
+    task: a single parallel region, since on a busy machine every region's
+    start can wait for a descheduled thread.
     """
     n = points.shape[0]
     order = np.arange(n)
@@ -73,27 +99,15 @@ def _build(points, depth):
     boxes = np.empty((2 * internal + 1, 6))
     split_dim = np.zeros(max(internal, 1), np.int64)
     split_value = np.zeros(max(internal, 1))
-    for level in range(depth + 1):
-        first = (1 << level) - 1
-        for rank in prange(1 << level):
-            lo = (rank * n) >> level
-            hi = ((rank + 1) * n) >> level
-            low = np.full(3, np.inf)
-            high = np.full(3, -np.inf)
-            for i in range(lo, hi):
-                for c in range(3):
-                    v = points[order[i], c]
-                    low[c] = min(low[c], v)
-                    high[c] = max(high[c], v)
-            node = first + rank
-            boxes[node, :3] = low
-            boxes[node, 3:] = high
-            if level < depth:
-                dim = int(np.argmax(high - low))
-                mid = ((2 * rank + 1) * n) >> (level + 1)
-                _select(order, points, dim, lo, hi, mid)
-                split_dim[node] = dim
-                split_value[node] = points[order[mid], dim]
+    top = min(depth, 6)
+    for level in range(top):
+        for rank in range(1 << level):
+            _split(points, order, boxes, split_dim, split_value, depth, n, level, rank)
+    for subtree in prange(1 << top):
+        for level in range(top, depth + 1):
+            width = 1 << (level - top)
+            for rank in range(subtree * width, (subtree + 1) * width):
+                _split(points, order, boxes, split_dim, split_value, depth, n, level, rank)
     sorted_points = np.empty((n, 3))
     position = np.empty(n, np.int64)
     for i in prange(n):

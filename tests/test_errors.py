@@ -104,3 +104,29 @@ def test_far_from_origin_bunny_through_the_pipeline():
         far, far.transformed(truth_far), ground_truth=truth_far)
     assert near.error.rotation_deg < 1e-6 and away.error.rotation_deg < 1e-6
     assert away.error.translation_rel < 1e-6  # limited by float64 resolution at 1e6, not by the method
+
+
+class _LyingIndex:
+    """An index that breaks its contract in a chosen way."""
+
+    def __init__(self, how):
+        self.how = how
+
+    def build(self, points):
+        self.n = len(points)
+        return self
+
+    def query(self, points, max_distance=None):
+        m = len(points)
+        if self.how == "shape":
+            return np.zeros(m - 1), np.zeros(m - 1, dtype=np.int64)
+        if self.how == "rows":
+            return np.zeros(m), np.full(m, self.n + 5, dtype=np.int64)
+        return np.zeros(m), np.zeros(m)  # float indices
+
+
+@pytest.mark.parametrize("how, message", [("shape", "shapes"), ("rows", "outside"), ("dtype", "dtypes")])
+def test_an_index_breaking_its_contract_is_named(how, message):
+    cloud = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 50))
+    with pytest.raises(PluginError, match=f"index _LyingIndex .*{message}"):
+        regpipe.Pipeline(index=_LyingIndex(how)).run(cloud, cloud)

@@ -14,7 +14,7 @@ from regpipe.builtins._validators import at_least_one, non_negative, positive
 from regpipe.builtins.convergence import CONVERGED_REASONS, MaxIterations, RelativeChange, SmallMotion, State, rms_motion
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
-from regpipe.errors import InputError
+from regpipe.errors import InputError, PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.protocols import NeighborIndex
 from regpipe.result import IterationRecord, RegistrationResult
@@ -59,6 +59,20 @@ def _pairs(moved, target, indices, distances):
                     target_pairs[k, d] = target[j, d]
                 k += 1
     return source_pairs, target_pairs, squares
+
+
+def checked_answer(index: NeighborIndex, distances, indices, queries: int, targets: int):
+    """The query's answer as (float64, int64) arrays, or a PluginError naming the index that broke its contract."""
+    name = type(index).__name__
+    distances, indices = np.asarray(distances), np.asarray(indices)
+    if distances.shape != (queries,) or indices.shape != (queries,):
+        raise PluginError(f"index {name} answered {queries} queries with arrays of shapes "
+                          f"{distances.shape} and {indices.shape}")
+    if not np.issubdtype(indices.dtype, np.integer) or not np.issubdtype(distances.dtype, np.floating):
+        raise PluginError(f"index {name} returned dtypes {distances.dtype} and {indices.dtype}, not float and int")
+    if queries and (indices.min() < -1 or indices.max() >= targets):
+        raise PluginError(f"index {name} returned rows outside [-1, {targets})")
+    return distances.astype(np.float64, copy=False), indices.astype(np.int64, copy=False)
 
 
 def takes_hint(index: NeighborIndex) -> bool:
@@ -129,6 +143,7 @@ class PointToPointICP:
                 hint = indices
             else:
                 distances, indices = index.query(moved, self.max_correspondence_distance)
+            distances, indices = checked_answer(index, distances, indices, len(src), len(dst))
             paired_src, paired_dst, squares = _pairs(moved, dst, indices, distances)
             count = len(paired_src)
             rmse = float(np.sqrt(squares / count)) if count else 0.0

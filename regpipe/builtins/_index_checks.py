@@ -33,6 +33,14 @@ def check_max_distance(max_distance: float | None) -> float:
     return float(max_distance)
 
 
+def mark_misses(distances: np.ndarray, indices: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """Answers beyond ``bound`` become (inf, -1), as the protocol says; in place."""
+    far = distances > bound
+    distances[far] = np.inf
+    indices[far] = -1
+    return distances, indices
+
+
 def check_hint(hint: np.ndarray | None, queries: int, targets: int) -> np.ndarray | None:
     """A hint as a length-M int64 array of rows in [-1, targets), or None."""
     if hint is None:

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from regpipe.builtins._validators import positive
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
 QUERY_BLOCK = 64
@@ -143,7 +143,4 @@ class BruteForceIndex(Unbuilt):
             best_tile = np.empty((n_splits, padded), dtype=np.int64)
             _tile_minima(queries_t, *self._columns, n_splits, best, best_tile)
             _resolve(chunk, self._targets, best, best_tile, distances[start:], indices[start:])
-        far = distances > bound
-        distances[far] = np.inf
-        indices[far] = -1
-        return distances, indices
+        return mark_misses(distances, indices, bound)

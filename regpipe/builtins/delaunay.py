@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import Delaunay, QhullError
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
 from regpipe.builtins._validators import non_negative
 from regpipe.component import Component
 from regpipe.errors import InputError
@@ -272,10 +272,7 @@ class DelaunayIndex(Unbuilt):
         _walk(tri.sites, tri.indptr, tri.neighbours, tri.seeds, tri.left_out, tri.site_plane, query_plane, query_off,
               tri.stray, queries, start, nearest, distances)
         indices = tri.rows[nearest]
-        far = distances > bound
-        distances[far] = np.inf
-        indices[far] = -1
-        return distances, indices
+        return mark_misses(distances, indices, bound)
 
 
 @hookimpl

@@ -22,7 +22,7 @@ import attrs
 import numpy as np
 from numba import njit, prange
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
 from regpipe.builtins._validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
@@ -321,10 +321,7 @@ class WarmKDTreeIndex(Unbuilt):
         indices = np.empty(len(queries), dtype=np.int64)
         no_hint = np.empty(0, dtype=np.int64)
         _query(*self._tree, queries, bound2, no_hint if hint is None else hint, distances, indices)
-        far = distances > bound
-        distances[far] = np.inf
-        indices[far] = -1
-        return distances, indices
+        return mark_misses(distances, indices, bound)
 
 
 @hookimpl

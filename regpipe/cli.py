@@ -31,6 +31,21 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see `{self.prog} --help`)")
 
 
+def _count(minimum: int):
+    """argparse type: an integer of at least ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="regpipe", description="Compose and compare point-cloud registration pipelines.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -49,16 +64,16 @@ def _parser() -> argparse.ArgumentParser:
     sample.add_argument("input", help="cloud file or dataset:NAME")
     sample.add_argument("--sampler", required=True, help="sampler spec, e.g. 'voxel(size=0.002)'")
     sample.add_argument("--output", required=True, type=Path, help="PLY file to write")
-    sample.add_argument("--seed", type=int, default=0)
+    sample.add_argument("--seed", type=_count(0), default=0)
     sample.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="run a comparative sweep from a TOML config (resumable)")
     bench.add_argument("config", type=Path, help="TOML file (see docs/benchmarks.md)")
     bench.add_argument("--out", type=Path, required=True, help="results folder; rerunning resumes it")
     bench.add_argument("--executor", choices=("local", "dask"), default="local")
-    bench.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    bench.add_argument("--workers", type=_count(1), default=None, help="worker processes (default: all cores)")
     bench.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
-    bench.add_argument("--trials", type=int, default=None,
+    bench.add_argument("--trials", type=_count(1), default=None,
                        help="override bench.trials (seeds depend on the trial number, so a later, larger run "
                             "in the same folder adds trials)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -76,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
     run.add_argument("--output", type=Path, help="write the aligned source cloud to this PLY file")
-    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--seed", type=_count(0), default=0)
     run.add_argument("--json", action="store_true")
     return parser
 
@@ -236,8 +251,6 @@ def cmd_bench(args) -> int:
 
     config = load_config(args.config)
     if args.trials is not None:
-        if args.trials < 1:
-            raise UsageError(f"--trials must be >= 1, got {args.trials}")
         config = attrs.evolve(config, trials=args.trials)
     check_components(config)
     if args.scheduler and args.executor != "dask":

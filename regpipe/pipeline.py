@@ -118,6 +118,12 @@ class Pipeline:
             if not isinstance(cloud, PointCloud):
                 raise InputError(f"{name}: expected a PointCloud, got {type(cloud).__name__}")
         initial = RigidTransform.identity() if initial is None else initial
+        for name, value in (("initial", initial), ("ground_truth", ground_truth)):
+            if value is not None and not isinstance(value, RigidTransform):
+                raise InputError(f"{name}: expected a RigidTransform, got {type(value).__name__}")
+        if not (seed is None or isinstance(seed, np.random.SeedSequence)
+                or (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0)):
+            raise InputError(f"seed: expected None or an integer >= 0, got {seed!r}")
         source_rng, target_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
 
         t0 = time.perf_counter()

@@ -113,6 +113,8 @@ def test_plugins_lists_builtins_ok():
         (["run", BUNNY, BUNNY, "--init", "missing.txt"], "missing.txt"),
         (["sample", BUNNY, "--sampler", "voxel(size=1.0)"], "--output"),
         (["frobnicate"], "invalid choice"),
+        (["run", BUNNY, BUNNY, "--seed", "-1"], "argument --seed: must be >= 0"),
+        (["bench", "examples/quick.toml", "--out", "q", "--workers", "0"], "argument --workers: must be >= 1"),
     ],
 )
 def test_user_errors_exit_2_with_one_line(args, message, tmp_path):

@@ -130,3 +130,11 @@ def test_an_index_breaking_its_contract_is_named(how, message):
     cloud = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 50))
     with pytest.raises(PluginError, match=f"index _LyingIndex .*{message}"):
         regpipe.Pipeline(index=_LyingIndex(how)).run(cloud, cloud)
+
+
+@pytest.mark.parametrize("kwargs, message", [({"seed": -1}, "seed"), ({"seed": 1.5}, "seed"),
+                                             ({"initial": np.eye(4)}, "initial: expected a RigidTransform")])
+def test_pipeline_run_arguments_are_checked(kwargs, message):
+    cloud = PointCloud(np.random.default_rng(0).normal(size=(50, 3)))
+    with pytest.raises(InputError, match=message):
+        regpipe.Pipeline().run(cloud, cloud, **kwargs)

@@ -13,7 +13,7 @@ import attrs
 
 from regpipe import datasets
 from regpipe.cloud import PointCloud
-from regpipe.errors import RegpipeError
+from regpipe.errors import RegpipeError, one_line
 from regpipe.io import read_cloud, write_ply
 from regpipe.pipeline import Pipeline, RunReport
 from regpipe.registry import default_registry
@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     except RegpipeError as exc:
         if debug:
             raise
-        print(f"regpipe: error: {_single_line(exc)}", file=sys.stderr)
+        print(f"regpipe: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
@@ -329,13 +329,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         if debug:
             raise
-        print(f"regpipe: internal error: {type(exc).__name__}: {_single_line(exc)} "
+        print(f"regpipe: internal error: {type(exc).__name__}: {one_line(exc)} "
               "(rerun with --debug for the traceback)", file=sys.stderr)
         return 1
-
-
-def _single_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

@@ -26,3 +26,11 @@ class PluginError(RegpipeError):
 
 class DatasetError(RegpipeError):
     """A dataset that is unknown, unavailable or failed its checksum."""
+
+
+def one_line(exc: BaseException, *, with_type: bool = False) -> str:
+    """The exception's message on one line (whitespace collapsed), optionally after its type name."""
+    text = " ".join(str(exc).split())
+    if with_type:
+        return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return text or type(exc).__name__

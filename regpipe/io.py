@@ -10,14 +10,10 @@ import numpy as np
 import plyfile
 
 from regpipe.cloud import PointCloud
-from regpipe.errors import InputError
+from regpipe.errors import InputError, one_line
 
 TEXT_SUFFIXES = {".xyz", ".txt", ".csv", ".pts", ".asc"}
 SUFFIXES = {".ply", ".npy", *TEXT_SUFFIXES}
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def read_cloud(path: str | os.PathLike) -> PointCloud:
@@ -43,7 +39,7 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
     except PermissionError:
         raise InputError(f"{path}: permission denied") from None
     except Exception as exc:  # any parser failure on a bad file is the file's fault
-        raise InputError(f"{path}: cannot read ({_one_line(exc)})") from None
+        raise InputError(f"{path}: cannot read ({one_line(exc)})") from None
 
 
 _PLY_SIZES = {
@@ -138,7 +134,7 @@ def _read_text(path: Path) -> PointCloud:
             warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
             data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64)
     except ValueError as exc:
-        raise InputError(f"{path}: bad line ({_one_line(exc)})") from None
+        raise InputError(f"{path}: bad line ({one_line(exc)})") from None
     if not data.size:
         raise InputError(f"{path}: the file holds no points")
     return _from_columns(data, path)

@@ -20,7 +20,7 @@ import pluggy
 
 from regpipe import hookspecs
 from regpipe.component import Component
-from regpipe.errors import PluginError, RegpipeError, SpecError
+from regpipe.errors import PluginError, RegpipeError, SpecError, one_line
 from regpipe.protocols import KINDS
 from regpipe.spec import ComponentSpec, parse_spec
 
@@ -46,11 +46,6 @@ class BrokenPlugin:
     distribution: str | None
     version: str | None
     error: str
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 class Registry:
@@ -83,7 +78,7 @@ class Registry:
             try:
                 pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP, name=ep.name)
             except Exception as exc:  # any failure of third-party code is reported, not raised
-                self.broken.append(BrokenPlugin(ep.name, _dist_name(ep), _dist_version(ep), _one_line(exc)))
+                self.broken.append(BrokenPlugin(ep.name, _dist_name(ep), _dist_version(ep), one_line(exc, with_type=True)))
                 if pm.get_plugin(ep.name) is not None:
                     pm.unregister(name=ep.name)
         self._collect()
@@ -93,7 +88,7 @@ class Registry:
         try:
             self.plugin_manager.register(plugin, name=name)
         except Exception as exc:
-            raise PluginError(f"plugin {name!r} cannot be registered: {_one_line(exc)}") from None
+            raise PluginError(f"plugin {name!r} cannot be registered: {one_line(exc, with_type=True)}") from None
         self._collect(only=name)
 
     def _collect(self, only: str | None = None) -> None:
@@ -112,7 +107,7 @@ class Registry:
                 ):
                     raise PluginError("regpipe_components() must return a list of regpipe.Component")
             except Exception as exc:
-                self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, _one_line(exc)))
+                self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, one_line(exc, with_type=True)))
                 continue
             for component in components:
                 try:
@@ -143,7 +138,7 @@ class Registry:
                 try:
                     impl.function()
                 except Exception as exc:
-                    error = _one_line(exc)
+                    error = one_line(exc, with_type=True)
                     self._checked[plugin] = error
                     mine = [p for p in self._provided.values() if p.plugin == plugin]
                     dist = (mine[0].distribution, mine[0].version) if mine else (None, None)
@@ -195,7 +190,7 @@ class Registry:
         except (RegpipeError, TypeError, ValueError) as exc:  # the component's own parameter checks
             raise SpecError(f"{prefix}{label}: {exc}") from None
         except Exception as exc:
-            raise PluginError(f"{label} of plugin {provided.plugin!r} failed to construct: {_one_line(exc)}") from None
+            raise PluginError(f"{label} of plugin {provided.plugin!r} failed to construct: {one_line(exc, with_type=True)}") from None
         protocol = KINDS[kind]
         if not isinstance(instance, protocol):
             raise PluginError(

@@ -138,3 +138,33 @@ def test_pipeline_scores_against_ground_truth(bunny):
     assert data["history"][0]["rotation_error_deg"] == pytest.approx(15.0)
     t = report.timings
     assert t.total_s >= t.register_s >= 0 and t.total_s >= t.sample_s + t.index_build_s
+
+
+class SlowIndex:
+    """A kd-tree whose every query takes at least ``delay`` seconds."""
+
+    def __init__(self, points, delay):
+        self.inner = regpipe.create("index", "kdtree").build(points)
+        self.delay = delay
+
+    def query(self, points, max_distance=None):
+        import time
+
+        time.sleep(self.delay)
+        return self.inner.query(points, max_distance)
+
+
+def test_time_budget_stops_after_the_iteration_that_passes_it(bunny):
+    source = bunny.select(np.arange(0, len(bunny), 10))
+    target = source.transformed(moved(20.0, 0.05, bunny.diagonal))
+    icp = regpipe.create("registrar", "icp(max_iterations=100, max_time_s=0.25)")
+    result = icp.register(source, target, RigidTransform.identity(), SlowIndex(target.points, 0.1))
+    assert result.stop_reason == "time-budget" and not result.converged
+    assert result.history[-1].elapsed_s >= 0.25 > result.history[-2].elapsed_s
+    # measured at iteration 0 plus one per iteration: about 3 iterations in 0.25 s at 0.1 s each
+    assert 2 <= result.iterations <= 3
+
+
+def test_time_budget_must_be_positive():
+    with pytest.raises(SpecError, match="max_time_s"):
+        regpipe.create("registrar", "icp(max_time_s=0)")

@@ -22,6 +22,7 @@ class State:
     rmse: float
     fitness: float
     motion: float = 0.0  # RMS displacement of the source points by the last update
+    elapsed: float = 0.0  # seconds since registration started
 
 
 @attrs.frozen
@@ -57,6 +58,19 @@ class MaxIterations:
 
     def __call__(self, previous: State, current: State) -> str | None:
         return "max-iterations" if current.iteration >= self.count else None
+
+
+@attrs.frozen
+class TimeBudget:
+    """Stop once registration has run for ``seconds`` (not a sign of convergence).
+
+    Checked after each iteration, so the last iteration may end past the budget.
+    """
+
+    seconds: float
+
+    def __call__(self, previous: State, current: State) -> str | None:
+        return "time-budget" if current.elapsed >= self.seconds else None
 
 
 def rms_motion(rotation: np.ndarray, translation: np.ndarray, points: np.ndarray) -> float:

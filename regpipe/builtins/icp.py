@@ -11,7 +11,15 @@ from numba import njit, prange
 
 from regpipe.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.builtins._validators import at_least_one, non_negative, positive
-from regpipe.builtins.convergence import CONVERGED_REASONS, MaxIterations, RelativeChange, SmallMotion, State, rms_motion
+from regpipe.builtins.convergence import (
+    CONVERGED_REASONS,
+    MaxIterations,
+    RelativeChange,
+    SmallMotion,
+    State,
+    TimeBudget,
+    rms_motion,
+)
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError, PluginError
@@ -91,7 +99,7 @@ class PointToPointICP:
     Stops at the first of: rmse and fitness change by less than their relative
     tolerances; an update moves the source points by less than
     ``min_motion_rel`` times the target diagonal (RMS); ``max_iterations``;
-    fewer than 3 correspondences or collinear ones (not converged).
+    ``max_time_s`` seconds spent (checked after each iteration); fewer than 3 correspondences or collinear ones (not converged).
     """
 
     max_correspondence_distance: float | None = attrs.field(
@@ -106,6 +114,11 @@ class PointToPointICP:
         default=1e-9,
         validator=non_negative,
         metadata={"doc": "stop when an update moves the points less than this (RMS, x target diagonal)"},
+    )
+    max_time_s: float | None = attrs.field(
+        default=None,
+        validator=positive,
+        metadata={"doc": "stop after the iteration that passes this many seconds (None: no limit)"},
     )
 
     uses_index = True
@@ -127,7 +140,7 @@ class PointToPointICP:
             RelativeChange(self.relative_rmse, self.relative_fitness),
             SmallMotion(self.min_motion_rel * target.diagonal),
             MaxIterations(self.max_iterations),
-        )
+        ) + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
         history: list[IterationRecord] = []
         moved = np.empty_like(src)  # one buffer for every iteration's moved source
@@ -149,8 +162,9 @@ class PointToPointICP:
             rmse = float(np.sqrt(squares / count)) if count else 0.0
             fitness = count / len(src)
             transform = RigidTransform.from_rotation_translation(rotation, translation)
-            history.append(IterationRecord(iteration, time.perf_counter() - start, rmse, fitness, count, transform))
-            return State(iteration, rmse, fitness, motion), paired_src, paired_dst
+            elapsed = time.perf_counter() - start
+            history.append(IterationRecord(iteration, elapsed, rmse, fitness, count, transform))
+            return State(iteration, rmse, fitness, motion, elapsed), paired_src, paired_dst
 
         state, paired_src, paired_dst = measure(0)
         stop_reason = None

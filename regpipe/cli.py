@@ -326,12 +326,23 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("regpipe: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a file or folder the user named cannot be used: their fix, not a bug
+        if debug:
+            raise
+        if exc.filename is None:
+            return _internal_error(exc)
+        print(f"regpipe: error: {exc.filename}: {exc.strerror or one_line(exc)}", file=sys.stderr)
+        return 2
     except Exception as exc:
         if debug:
             raise
-        print(f"regpipe: internal error: {type(exc).__name__}: {one_line(exc)} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
-        return 1
+        return _internal_error(exc)
+
+
+def _internal_error(exc: BaseException) -> int:
+    print(f"regpipe: internal error: {type(exc).__name__}: {one_line(exc)} "
+          "(rerun with --debug for the traceback)", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":

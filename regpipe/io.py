@@ -22,13 +22,13 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise InputError(f"{path}: unknown cloud format {suffix or '(no suffix)'!r}; known: {', '.join(sorted(SUFFIXES))}")
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, not a file")
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.stat().st_size == 0:
-        raise InputError(f"{path}: the file is empty")
     try:
+        if path.is_dir():
+            raise InputError(f"{path}: is a directory, not a file")
+        if not path.exists():
+            raise InputError(f"{path}: no such file")
+        if path.stat().st_size == 0:
+            raise InputError(f"{path}: the file is empty")
         if suffix == ".ply":
             return _read_ply(path)
         if suffix == ".npy":

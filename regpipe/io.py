@@ -125,10 +125,16 @@ def _read_ply(path: Path) -> PointCloud:
 
 def _read_text(path: Path) -> PointCloud:
     with open(path, encoding="utf-8", errors="strict") as stream:
-        first = stream.readline()
-    delimiter = "," if "," in first else None
-    # a header row such as "x,y,z" has no number in it; "1 2 abc" is a bad data line, not a header
-    skip = 1 if first.split() and not any(_is_number(v) for v in first.replace(",", " ").split()) else 0
+        first, second = stream.readline(), stream.readline()
+    pts = path.suffix.lower() == ".pts"
+    count = None
+    if pts and first.strip().isdigit():  # .pts files start with the point count
+        count, skip = int(first), 1
+        delimiter = "," if "," in second else None
+    else:
+        delimiter = "," if "," in first else None
+        # a header row such as "x,y,z" has no number in it; "1 2 abc" is a bad data line, not a header
+        skip = 1 if first.split() and not any(_is_number(v) for v in first.replace(",", " ").split()) else 0
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
@@ -137,6 +143,12 @@ def _read_text(path: Path) -> PointCloud:
         raise InputError(f"{path}: bad line ({one_line(exc)})") from None
     if not data.size:
         raise InputError(f"{path}: the file holds no points")
+    if pts:  # x y z, then intensity and colour, which regpipe does not use
+        if count is not None and count != len(data):
+            raise InputError(f"{path}: the first line promises {count} points, the file holds {len(data)}")
+        if data.shape[1] < 3:
+            raise InputError(f"{path}: expected at least 3 columns (x y z), got {data.shape[1]}")
+        data = data[:, :3]
     return _from_columns(data, path)
 
 

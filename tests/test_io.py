@@ -422,3 +422,33 @@ def test_unknown_property_type(tmp_path):
     path.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n1\n")
     with pytest.raises(InputError, match=r"odd\.ply: cannot read .*quaternion"):
         read_cloud(path)
+
+
+def test_pts_with_count_line_intensity_and_colour(tmp_path):
+    path = tmp_path / "scan.pts"
+    path.write_text("2\n1 2 3 -1200 10 20 30\n4 5 6 -800 40 50 60\n")
+    np.testing.assert_array_equal(read_cloud(path).points, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_pts_comma_separated_with_count_line(tmp_path):
+    path = tmp_path / "scan.pts"
+    path.write_text("2\n1,2,3,7\n4,5,6,8\n")
+    np.testing.assert_array_equal(read_cloud(path).points, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_pts_without_count_line(tmp_path):
+    path = tmp_path / "scan.pts"
+    path.write_text("1 2 3 9\n4 5 6 9\n")
+    np.testing.assert_array_equal(read_cloud(path).points, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_pts_count_line_disagreeing_with_the_rows(tmp_path):
+    path = tmp_path / "scan.pts"
+    path.write_text("3\n1 2 3\n4 5 6\n")
+    assert_error(path, "promises 3 points", "holds 2")
+
+
+def test_pts_with_too_few_columns(tmp_path):
+    path = tmp_path / "scan.pts"
+    path.write_text("2\n1 2\n4 5\n")
+    assert_error(path, "at least 3 columns")

@@ -187,7 +187,7 @@ def print_table(rows: list[dict]) -> None:
             lloyd = f"{r['iterations']} it, {'converged' if r['converged'] else 'not converged'}"
         print(f"{r['case']:<20}{r['sampler']:<28}{r['input']:>8}{r['output']:>8}{r['cv']:>7.3f}{r['cover99']:>9.3f}"
               f"{r['fid_max']:>9.3f}{r['time_s']:>9.3f}{r['cpu_s']:>8.2f}{r['x_kdtree']:>9.1f}  {lloyd}")
-    print(f"kdtree baseline (build + query all points): "
+    print("kdtree baseline (build + query all points): "
           + ", ".join(sorted({f"{r['case']} {r['kdtree_s']:.3f} s" for r in rows})))
 
 

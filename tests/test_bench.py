@@ -14,7 +14,6 @@ from regpipe.bench import results as results_file
 from regpipe.bench.config import check_components, parse_config
 from regpipe.bench.executors import DaskExecutor, LocalExecutor
 from regpipe.bench.problems import make_problem
-from regpipe.bench.report import build_report
 from regpipe.bench.task import payload, run_task, tasks_of
 
 from conftest import run_cli

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import regpipe
-from regpipe import RigidTransform
 
 from conftest import moved, run_cli
 

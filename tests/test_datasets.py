@@ -16,7 +16,6 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-import regpipe
 from regpipe import DatasetError, PointCloud, RigidTransform, read_cloud, write_ply
 from regpipe import datasets
 from regpipe.datasets import Dataset, bunny_scans

@@ -17,7 +17,7 @@ from typing import Any
 import attrs
 import numpy as np
 
-from regpipe.bench.config import BenchConfig, PipelineSpec, ScanPair, Synthetic
+from regpipe.bench.config import BenchConfig, ScanPair, Synthetic
 from regpipe.bench.problems import make_problem
 from regpipe.errors import RegpipeError
 from regpipe.pipeline import Pipeline

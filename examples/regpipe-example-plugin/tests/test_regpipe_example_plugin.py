@@ -1,22 +1,18 @@
 """The example plugin: installed, found by regpipe, run through the CLI, and right."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+
 import regpipe
 from regpipe import PointCloud, SpecError
+from regpipe.testing import only_plugin, run_cli
 
-ONLY_THIS_PLUGIN = {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": "example-farthest-point"}
 
-
-def regpipe_cli(*args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, **ONLY_THIS_PLUGIN}
-    return subprocess.run([sys.executable, "-m", "regpipe", *args], capture_output=True, text=True, env=env,
-                          timeout=300)
+def regpipe_cli(*args: str):
+    """``regpipe ARGS`` run as a user would, with only this plugin loaded."""
+    return run_cli(*args, env=only_plugin("example-farthest-point"))
 
 
 def sample(spec: str, cloud: PointCloud, seed: int = 0) -> PointCloud:

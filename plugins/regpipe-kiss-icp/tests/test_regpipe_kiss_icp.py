@@ -1,16 +1,23 @@
 """regpipe-kiss-icp: the registrar through the CLI, its defaults and scores, its broken-library report."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
+
 import regpipe
 from regpipe import PointCloud, RigidTransform, SpecError
-from scipy.spatial import cKDTree
+from regpipe.testing import (
+    angle_to,
+    cli,
+    installed_components,
+    listing,
+    only_plugin,
+    rotated,
+    run_all,
+    shadowing,
+)
 
 PLUGIN = "kiss-icp"  # the entry-point name
 DISTRIBUTION = "regpipe-kiss-icp"
@@ -18,58 +25,6 @@ COMPONENTS = {("registrar", "kiss-icp")}
 
 
 # helpers ----------------------------------------------------------------------
-def cli(*args, env=None) -> list:
-    """The command line of `regpipe ARGS` and the environment to run it in."""
-    return [[sys.executable, "-m", "regpipe", *args], {**os.environ, **(env or {})}]
-
-
-def run_all(commands: dict) -> dict:
-    """Run CLI commands side by side; name -> CompletedProcess."""
-    started = {
-        name: subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for name, (args, env) in commands.items()
-    }
-    done = {}
-    for name, process in started.items():
-        out, err = process.communicate(timeout=300)
-        done[name] = subprocess.CompletedProcess(process.args, process.returncode, out, err)
-    return done
-
-
-def only_this_plugin() -> dict:
-    return {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": PLUGIN}
-
-
-def shadowing(folder: Path, module: str, error: str) -> dict:
-    """An environment whose PYTHONPATH puts a package ``module`` that raises ``error`` ahead of the real one."""
-    package = folder / module
-    package.mkdir(parents=True)
-    (package / "__init__.py").write_text(f"raise {error}\n")
-    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH")) if p)}
-
-
-def installed_components() -> set:
-    """(kind, name) of every component the installed plugins provide, loaded in this process."""
-    registry = regpipe.Registry()
-    registry.load_entry_points(autoload=True)
-    return {(p.component.kind, p.component.name) for p in registry.provided()}
-
-
-def listing(done) -> list:
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
-
-
-def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
-    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
-    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
-    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
-
-
-def angle_to(truth: RigidTransform, result) -> float:
-    return (result.transform @ truth.inverse()).angle_deg
-
-
 def register(spec: str, source, target, initial=None):
     return regpipe.create("registrar", spec).register(source, target, initial or RigidTransform.identity(), None)
 
@@ -88,8 +43,8 @@ def cli_results(bunny, tmp_path_factory):
     np.savetxt(folder / "truth.txt", truth.matrix)
     return run_all({
         "run": cli("run", "dataset:stanford-bunny", str(folder / "target.npy"), "--registrar", "kiss-icp",
-                   "--ground-truth", str(folder / "truth.txt"), "--json", env=only_this_plugin()),
-        "plugins": cli("plugins", "--json", env=only_this_plugin()),
+                   "--ground-truth", str(folder / "truth.txt"), "--json", env=only_plugin(PLUGIN)),
+        "plugins": cli("plugins", "--json", env=only_plugin(PLUGIN)),
         "broken": cli("plugins", "--json", env=shadowing(
             folder / "shadow", "kiss_icp", "ModuleNotFoundError(\"No module named 'pydantic'\", name='pydantic')")),
     })

@@ -1,15 +1,21 @@
 """regpipe-open3d: its components against regpipe's own, its registrars through the CLI, its broken-library report."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+
 import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
+from regpipe.testing import (
+    cli,
+    installed_components,
+    listing,
+    only_plugin,
+    rotated,
+    run_all,
+    shadowing,
+)
 
 PLUGIN = "open3d"  # the entry-point name
 DISTRIBUTION = "regpipe-open3d"
@@ -22,42 +28,6 @@ REGISTRARS = ["open3d-icp", "open3d-icp-plane", "open3d-gicp"]
 
 
 # helpers ----------------------------------------------------------------------
-def cli(*args, env=None) -> list:
-    """The command line of `regpipe ARGS` and the environment to run it in."""
-    return [[sys.executable, "-m", "regpipe", *args], {**os.environ, **(env or {})}]
-
-
-def run_all(commands: dict) -> dict:
-    """Run CLI commands side by side (each spends most of its time importing Open3D); name -> CompletedProcess."""
-    started = {
-        name: subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for name, (args, env) in commands.items()
-    }
-    done = {}
-    for name, process in started.items():
-        out, err = process.communicate(timeout=300)
-        done[name] = subprocess.CompletedProcess(process.args, process.returncode, out, err)
-    return done
-
-
-def only_this_plugin() -> dict:
-    return {"REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1", "REGPIPE_PLUGINS": PLUGIN}
-
-
-def shadowing(folder: Path, module: str, error: str) -> dict:
-    """An environment whose PYTHONPATH puts a package ``module`` that raises ``error`` ahead of the real one."""
-    package = folder / module
-    package.mkdir(parents=True)
-    (package / "__init__.py").write_text(f"raise {error}\n")
-    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH")) if p)}
-
-
-def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
-    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
-    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
-    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
-
-
 @pytest.fixture(scope="module")
 def bunny() -> PointCloud:
     return regpipe.datasets.load("stanford-bunny")
@@ -79,7 +49,7 @@ def cli_results(moved_pair, tmp_path_factory):
     _, target, truth = moved_pair
     commands = {
         name: cli("run", "dataset:stanford-bunny", str(target), "--registrar", name,
-                  "--ground-truth", str(truth), "--json", env=only_this_plugin())
+                  "--ground-truth", str(truth), "--json", env=only_plugin(PLUGIN))
         for name in REGISTRARS
     }
     commands["plugins"] = cli("plugins", "--json")
@@ -93,20 +63,8 @@ def cli_results(moved_pair, tmp_path_factory):
     return run_all(commands)
 
 
-def listing(done) -> list:
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
-
-
 def ok_components(rows) -> set:
     return {(r["kind"], r["name"]) for r in rows if r["status"] == "ok"}
-
-
-def installed_components() -> set:
-    """(kind, name) of every component the installed plugins provide, loaded in this process."""
-    registry = regpipe.Registry()
-    registry.load_entry_points(autoload=True)
-    return {(p.component.kind, p.component.name) for p in registry.provided()}
 
 
 def assert_only_this_plugin_broken(cli_results, name) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -14,7 +15,7 @@ import attrs
 from regpipe import datasets
 from regpipe.cloud import PointCloud
 from regpipe.errors import RegpipeError, one_line
-from regpipe.io import read_cloud, write_ply
+from regpipe.io import read_cloud, write_cloud
 from regpipe.pipeline import Pipeline, RunReport
 from regpipe.registry import default_registry
 from regpipe.transform import RigidTransform
@@ -63,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     sample = sub.add_parser("sample", help="resample one cloud")
     sample.add_argument("input", help="cloud file or dataset:NAME")
     sample.add_argument("--sampler", required=True, help="sampler spec, e.g. 'voxel(size=0.002)'")
-    sample.add_argument("--output", required=True, type=Path, help="PLY file to write")
+    sample.add_argument("--output", required=True, type=Path, help="cloud file to write (.ply, .npy, .xyz/.txt/.csv/.pts text)")
     sample.add_argument("--seed", type=_count(0), default=0)
     sample.add_argument("--json", action="store_true")
 
@@ -90,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--registrar", default="icp", help="registrar spec (default: icp)")
     run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
-    run.add_argument("--output", type=Path, help="write the aligned source cloud to this PLY file")
+    run.add_argument("--output", type=Path, help="write the aligned source cloud to this file (format by suffix, as --output of sample)")
     run.add_argument("--seed", type=_count(0), default=0)
     run.add_argument("--json", action="store_true")
     return parser
@@ -214,7 +215,7 @@ def cmd_sample(args) -> int:
     start = time.perf_counter()
     out = sampler.sample(cloud, np.random.default_rng(args.seed))
     elapsed = time.perf_counter() - start
-    write_ply(args.output, out)
+    write_cloud(args.output, out)
     summary = {"input_points": len(cloud), "output_points": len(out), "elapsed_s": elapsed, "output": str(args.output)}
     if args.json:
         print(json.dumps(summary))
@@ -234,7 +235,7 @@ def cmd_run(args) -> int:
             truth = datasets.ground_truth(*names)
     report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
     if args.output:
-        write_ply(args.output, source.transformed(report.result.transform))
+        write_cloud(args.output, source.transformed(report.result.transform))
     if args.json:
         print(json.dumps(report.to_dict()))
     else:
@@ -293,7 +294,8 @@ def _print_run(report: RunReport) -> None:
         e = report.error
         rows += [
             ["rotation error [deg]", f"{e.rotation_deg:.3g}"],
-            ["translation error", f"{e.translation:.3g} ({e.translation_rel:.3g} of the target diagonal)"],
+            ["translation error", f"{e.translation:.3g} ({e.translation_rel:.3g} of the target diagonal)"
+             if math.isfinite(e.translation_rel) else f"{e.translation:.3g} (the target diagonal is 0)"],
         ]
     rows += [["time: sample / index / register / total [s]",
               f"{t.sample_s:.3f} / {t.index_build_s:.3f} / {t.register_s:.3f} / {t.total_s:.3f}"]]
@@ -326,6 +328,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("regpipe: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:  # sizes come from the user's data and parameters
+        if debug:
+            raise
+        print("regpipe: error: out of memory: use a smaller input or smaller sizes (n, ratio, trials)", file=sys.stderr)
+        return 2
     except OSError as exc:  # a file or folder the user named cannot be used: their fix, not a bug
         if debug:
             raise

@@ -14,12 +14,9 @@ def _frozen_array(value, dtype, name: str, *, columns: int | None) -> np.ndarray
         array = np.asarray(value)
     except Exception as exc:  # ragged lists and the like
         raise InputError(f"{name}: cannot be read as an array ({exc})") from None
-    if array.dtype == object or not (
-        np.issubdtype(array.dtype, np.number) or array.dtype == bool
-    ):
-        raise InputError(f"{name}: expected numbers, got dtype {array.dtype}")
-    if np.issubdtype(array.dtype, np.complexfloating):
-        raise InputError(f"{name}: expected real numbers, got dtype {array.dtype}")
+    if array.dtype.kind not in "biuf":  # complex, dates, durations, strings and objects are not coordinates
+        kind = "real numbers" if array.dtype.kind in "cmM" else "numbers"
+        raise InputError(f"{name}: expected {kind}, got dtype {array.dtype}")
     if columns is not None and (array.ndim != 2 or array.shape[1] != columns):
         raise InputError(f"{name}: expected an N x {columns} array, got shape {array.shape}")
     if array.dtype != dtype or array.flags.writeable or not array.flags.c_contiguous:
@@ -28,28 +25,45 @@ def _frozen_array(value, dtype, name: str, *, columns: int | None) -> np.ndarray
     return array
 
 
-def _finite(name: str, array: np.ndarray) -> None:
-    if array.size and not np.isfinite(array).all():
-        bad = int(np.flatnonzero(~np.isfinite(array).all(axis=1))[0])
-        raise InputError(f"{name}: row {bad} is not finite ({array[bad].tolist()})")
+#: Larger coordinates would overflow the squared distances every index and registrar computes.
+MAX_COORDINATE = 1e100
+
+
+def _finite(name: str, array: np.ndarray, limit: float = np.inf) -> None:
+    if not array.size:
+        return
+    good = np.isfinite(array) & (np.abs(array) <= limit)
+    if not good.all():
+        bad = int(np.flatnonzero(~good.all(axis=1))[0])
+        if not np.isfinite(array[bad]).all():
+            raise InputError(f"{name}: row {bad} is not finite ({array[bad].tolist()})")
+        raise InputError(f"{name}: row {bad} has a coordinate beyond +-{limit:g} ({array[bad].tolist()}); "
+                         "squared distances would overflow: shift or scale the data")
 
 
 def _points(value) -> np.ndarray:
     array = _frozen_array(value, np.float64, "points", columns=3)
-    _finite("points", array)
+    _finite("points", array, MAX_COORDINATE)
     return array
 
 
-def _optional(dtype, name):
-    def convert(value):
-        if value is None:
-            return None
-        array = _frozen_array(value, dtype, name, columns=3)
-        if dtype == np.float64:
-            _finite(name, array)
-        return array
+def _faces(value) -> np.ndarray | None:
+    if value is None:
+        return None
+    array = np.asarray(value) if not isinstance(value, np.ndarray) else value
+    if array.dtype.kind == "f" and array.size and not (np.isfinite(array).all() and (array == np.round(array)).all()):
+        raise InputError("faces: vertex indices must be whole numbers")
+    if array.dtype.kind == "f" and array.size and np.abs(array).max() >= 2**62:
+        raise InputError("faces: vertex indices out of range")
+    return _frozen_array(array, np.int64, "faces", columns=3)
 
-    return convert
+
+def _normals(value) -> np.ndarray | None:
+    if value is None:
+        return None
+    array = _frozen_array(value, np.float64, "normals", columns=3)
+    _finite("normals", array)
+    return array
 
 
 @attrs.frozen(eq=False, repr=False)
@@ -61,8 +75,8 @@ class PointCloud:
     """
 
     points: np.ndarray = attrs.field(converter=_points)
-    normals: np.ndarray | None = attrs.field(default=None, converter=_optional(np.float64, "normals"))
-    faces: np.ndarray | None = attrs.field(default=None, converter=_optional(np.int64, "faces"))
+    normals: np.ndarray | None = attrs.field(default=None, converter=_normals)
+    faces: np.ndarray | None = attrs.field(default=None, converter=_faces)
 
     def __attrs_post_init__(self) -> None:
         n = len(self.points)
@@ -89,11 +103,23 @@ class PointCloud:
 
     def select(self, indices: np.ndarray) -> PointCloud:
         """The cloud of the given points (faces are dropped: they no longer index it)."""
+        indices = np.asarray(indices)
+        if indices.dtype.kind not in "biu" or indices.ndim != 1:
+            raise InputError(f"select: expected a 1-D array of integer indices or a boolean mask, got "
+                             f"dtype {indices.dtype} and shape {indices.shape}")
+        if indices.dtype.kind == "b" and len(indices) != len(self):
+            raise InputError(f"select: a boolean mask needs {len(self)} entries, got {len(indices)}")
+        if indices.dtype.kind != "b" and indices.size and not (-len(self) <= indices.min() and indices.max() < len(self)):
+            raise InputError(f"select: indices must lie in [0, {len(self)}), found {indices.min()}..{indices.max()}")
         normals = None if self.normals is None else self.normals[indices]
         return PointCloud(self.points[indices], normals=normals)
 
     def transformed(self, transform) -> PointCloud:
-        """The cloud moved by a RigidTransform (normals rotated, faces kept)."""
+        """The cloud moved by a RigidTransform or a 4 x 4 rigid matrix (normals rotated, faces kept)."""
+        from regpipe.transform import RigidTransform
+
+        if not isinstance(transform, RigidTransform):
+            transform = RigidTransform(transform)
         normals = None if self.normals is None else self.normals @ transform.rotation.T
         return PointCloud(transform.apply(self.points), normals=normals, faces=self.faces)
 

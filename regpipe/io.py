@@ -124,7 +124,7 @@ def _read_ply(path: Path) -> PointCloud:
 
 
 def _read_text(path: Path) -> PointCloud:
-    with open(path, encoding="utf-8", errors="strict") as stream:
+    with open(path, encoding="utf-8-sig", errors="strict") as stream:  # -sig: skip a byte-order mark
         first, second = stream.readline(), stream.readline()
     pts = path.suffix.lower() == ".pts"
     count = None
@@ -138,7 +138,8 @@ def _read_text(path: Path) -> PointCloud:
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64)
+            data = np.loadtxt(path, delimiter=delimiter, skiprows=skip, ndmin=2, dtype=np.float64,
+                              encoding="utf-8-sig")
     except ValueError as exc:
         raise InputError(f"{path}: bad line ({one_line(exc)})") from None
     if not data.size:
@@ -196,5 +197,34 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, binary: bool = True
         elements.append(plyfile.PlyElement.describe(face, "face"))
     try:
         plyfile.PlyData(elements, text=not binary, comments=["written by regpipe"]).write(str(path))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def write_cloud(path: str | os.PathLike, cloud: PointCloud) -> None:
+    """Write a cloud in the format its suffix names: PLY (binary), .npy, or text (.csv with a header).
+
+    Text and .npy hold x y z, then nx ny nz when the cloud has normals (.pts: x y z
+    after the point count); only PLY keeps faces.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if path.is_dir():
+        raise InputError(f"{path}: cannot write: it is a directory")
+    if suffix == ".ply":
+        return write_ply(path, cloud)
+    if suffix not in SUFFIXES:
+        raise InputError(f"{path}: unknown cloud format {suffix or '(no suffix)'!r}; known: {', '.join(sorted(SUFFIXES))}")
+    columns = cloud.points if cloud.normals is None or suffix == ".pts" else np.hstack([cloud.points, cloud.normals])
+    try:
+        if suffix == ".npy":
+            np.save(path, columns, allow_pickle=False)
+        elif suffix == ".csv":
+            header = "x,y,z" + (",nx,ny,nz" if columns.shape[1] == 6 else "")
+            np.savetxt(path, columns, fmt="%.17g", delimiter=",", header=header, comments="")
+        elif suffix == ".pts":
+            np.savetxt(path, columns, fmt="%.17g", header=str(len(columns)), comments="")
+        else:
+            np.savetxt(path, columns, fmt="%.17g")
     except OSError as exc:
         raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None

@@ -13,7 +13,7 @@ from regpipe.errors import InputError, PluginError
 from regpipe.metrics import PoseError, pose_error
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
-from regpipe.result import RegistrationResult
+from regpipe.result import RegistrationResult, json_safe
 from regpipe.transform import RigidTransform
 
 
@@ -39,7 +39,10 @@ class RunReport:
     history_errors: tuple[PoseError, ...] | None
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready data (the schema of ``regpipe run --json``)."""
+        """Plain JSON-ready data (the schema of ``regpipe run --json``); undefined values are None.
+
+        A relative error is undefined (None) when the target's diagonal is 0, e.g. all its points equal.
+        """
         r = self.result
         history = []
         for i, record in enumerate(r.history):
@@ -55,7 +58,7 @@ class RunReport:
                 row["translation_error"] = self.history_errors[i].translation
             history.append(row)
         e = self.error
-        return {
+        return json_safe({
             "transform": r.transform.tolist(),
             "converged": r.converged,
             "iterations": r.iterations,
@@ -70,7 +73,7 @@ class RunReport:
             "timings": attrs.asdict(self.timings),
             "notes": r.notes,
             "history": history,
-        }
+        })
 
 
 @attrs.define(init=False)

@@ -11,6 +11,17 @@ from regpipe.transform import RigidTransform
 _non_negative = attrs.validators.ge(0)
 
 
+def json_safe(value):
+    """``value`` with every non-finite float, however deeply nested, replaced by None (JSON has no NaN or inf)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item) for item in value]
+    return value
+
+
 def _fraction(instance, attribute, value) -> None:
     if not (0.0 <= value <= 1.0):
         raise ValueError(f"{attribute.name} must lie in [0, 1], got {value}")

@@ -36,10 +36,14 @@ class ComponentSpec:
         return f"{self.name}({args})"
 
 
+#: Longer spec strings are refused before parsing (nothing a component takes needs more).
+MAX_SPEC_LENGTH = 10_000
+
+
 def _literal(node: ast.expr, key: str, text: str) -> Any:
     try:
         return ast.literal_eval(node)
-    except ValueError:
+    except (ValueError, TypeError, RecursionError, MemoryError):  # TypeError: {[1]: 2}, an unhashable key
         raise SpecError(
             f"spec {text!r}: value of {key!r} is not a Python literal "
             f"(numbers, strings, True/False/None, lists, tuples, dicts)"
@@ -47,6 +51,8 @@ def _literal(node: ast.expr, key: str, text: str) -> Any:
 
 
 def _parse_text(text: str) -> ComponentSpec:
+    if len(text) > MAX_SPEC_LENGTH:
+        raise SpecError(f"spec {text[:40]!r}...: {len(text)} characters, more than the {MAX_SPEC_LENGTH} allowed")
     match = _SPEC_PATTERN.fullmatch(text)
     if not match or not NAME_PATTERN.fullmatch(match["name"]):
         raise SpecError(f"spec {text!r}: expected NAME or NAME(key=value, ...)")
@@ -55,7 +61,7 @@ def _parse_text(text: str) -> ComponentSpec:
         return ComponentSpec(name)
     try:
         call = ast.parse(f"f({args})", mode="eval").body
-    except SyntaxError:
+    except (SyntaxError, ValueError, RecursionError, MemoryError):  # RecursionError: "n=-----...5"
         raise SpecError(f"spec {text!r}: cannot parse the parameters; expected key=value, ...") from None
     if not isinstance(call, ast.Call) or call.args or any(k.arg is None for k in call.keywords):
         raise SpecError(f"spec {text!r}: parameters must be given as key=value")

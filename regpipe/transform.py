@@ -7,6 +7,8 @@ as scipy and bun.conf write them.
 
 from __future__ import annotations
 
+import io
+import warnings
 from pathlib import Path
 
 import attrs
@@ -19,9 +21,28 @@ from regpipe.errors import InputError
 ORTHONORMAL_TOL = 1e-6
 
 
+def _real_array(value, what: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape``, or an InputError naming ``what``."""
+    try:
+        array = np.asarray(value)
+        if array.dtype.kind not in "biuf":  # complex, strings, dates: not a transform
+            raise ValueError(f"dtype {array.dtype}")
+        array = np.array(array, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: expected real numbers ({exc})") from None
+    if array.shape != shape:
+        raise InputError(f"{what}: expected shape {shape}, got {array.shape}")
+    if not np.isfinite(array).all():
+        raise InputError(f"{what}: has non-finite entries ({array.tolist()})")
+    return array
+
+
 def _rigid_matrix(value) -> np.ndarray:
     try:
-        matrix = np.array(value, dtype=np.float64)
+        matrix = np.asarray(value)
+        if matrix.dtype.kind not in "biuf":
+            raise ValueError(f"dtype {matrix.dtype} is not real numbers")
+        matrix = np.array(matrix, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InputError(f"transform: cannot be read as a 4 x 4 matrix ({exc})") from None
     if matrix.shape != (4, 4):
@@ -58,20 +79,20 @@ class RigidTransform:
     @classmethod
     def from_rotation_translation(cls, rotation, translation=(0.0, 0.0, 0.0)) -> RigidTransform:
         matrix = np.eye(4)
-        matrix[:3, :3] = rotation
-        matrix[:3, 3] = translation
+        matrix[:3, :3] = _real_array(rotation, "rotation", (3, 3))
+        matrix[:3, 3] = _real_array(translation, "translation", (3,))
         return cls(matrix)
 
     @classmethod
     def from_rotvec(cls, rotvec, translation=(0.0, 0.0, 0.0), *, degrees: bool = False) -> RigidTransform:
-        rotation = Rotation.from_rotvec(np.asarray(rotvec, dtype=float), degrees=degrees)
+        rotation = Rotation.from_rotvec(_real_array(rotvec, "rotation vector", (3,)), degrees=degrees)
         return cls.from_rotation_translation(rotation.as_matrix(), translation)
 
     @classmethod
     def from_quaternion(cls, quaternion_xyzw, translation=(0.0, 0.0, 0.0)) -> RigidTransform:
-        quaternion = np.asarray(quaternion_xyzw, dtype=float)
-        if quaternion.shape != (4,) or not np.isfinite(quaternion).all() or not np.linalg.norm(quaternion) > 0:
-            raise InputError(f"quaternion: expected 4 finite numbers, not all zero, got {quaternion.tolist()}")
+        quaternion = _real_array(quaternion_xyzw, "quaternion", (4,))
+        if not np.linalg.norm(quaternion) > 0:
+            raise InputError("quaternion: expected 4 finite numbers, not all zero, got [0, 0, 0, 0]")
         return cls.from_rotation_translation(Rotation.from_quat(quaternion).as_matrix(), translation)
 
     @classmethod
@@ -79,18 +100,29 @@ class RigidTransform:
         """Read a 4 x 4 matrix from a text file, as numpy.savetxt writes it."""
         path = Path(path)
         try:
-            matrix = np.loadtxt(path, dtype=np.float64, ndmin=2)
+            text = path.read_text(encoding="utf-8-sig")  # -sig: a byte-order mark some editors write
         except OSError as exc:
             raise InputError(f"{path}: cannot read transform file ({exc.strerror or exc})") from None
+        except UnicodeDecodeError:
+            raise InputError(f"{path}: not a text file (a 4 x 4 matrix of numbers was expected)") from None
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # numpy warns on empty input; the shape check below says it
+                matrix = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2)
         except ValueError as exc:
             raise InputError(f"{path}: not a 4 x 4 matrix of numbers ({exc})") from None
+        if not matrix.size:
+            raise InputError(f"{path}: holds no numbers (a 4 x 4 matrix was expected)")
         try:
             return cls(matrix)
         except InputError as exc:
             raise InputError(f"{path}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
-        np.savetxt(path, self.matrix, fmt="%.17g")
+        try:
+            np.savetxt(path, self.matrix, fmt="%.17g")
+        except OSError as exc:
+            raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
     # parts and conversions --------------------------------------------------
     @property
@@ -131,7 +163,12 @@ class RigidTransform:
 
     def apply(self, points) -> np.ndarray:
         """Move N x 3 points (or one 3-vector); returns a new array."""
-        points = np.asarray(points, dtype=np.float64)
+        try:
+            points = np.asarray(points, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"apply: expected N x 3 numbers ({exc})") from None
+        if points.shape[-1:] != (3,) or points.ndim > 2:
+            raise InputError(f"apply: expected N x 3 points or one 3-vector, got shape {points.shape}")
         return points @ self.rotation.T + self.translation
 
     def __repr__(self) -> str:

@@ -114,6 +114,15 @@ def test_plugins_lists_builtins_ok():
         (["frobnicate"], "invalid choice"),
         (["run", BUNNY, BUNNY, "--seed", "-1"], "argument --seed: must be >= 0"),
         (["bench", "examples/quick.toml", "--out", "q", "--workers", "0"], "argument --workers: must be >= 1"),
+        (["sample", BUNNY, "--sampler", "random(n=5, seed=-1)", "--output", "o.ply"],
+         "'seed' must be a non-negative integer or None, got -1"),
+        (["sample", BUNNY, "--sampler", "random(n={[1]: 2})", "--output", "o.ply"], "not a Python literal"),
+        (["sample", BUNNY, "--sampler", "surface(n=1000000000)", "--output", "o.ply"],
+         "'n' must lie in [1, 100,000,000], got 1000000000"),
+        (["sample", BUNNY, "--sampler", "voxel(size=1e-300)", "--output", "o.ply"], "voxel size 1e-300 is too small"),
+        (["sample", BUNNY, "--sampler", "identity", "--output", "o.las"], "o.las: unknown cloud format '.las'"),
+        (["run", BUNNY, BUNNY, "--index", "kdtree(workers=0)"], "'workers' must be -1 (all cores) or 1..1024, got 0"),
+        (["run", BUNNY, BUNNY, "--index", "delaunay(flat_tolerance=0.5)"], "'flat_tolerance' must be <= 0.001"),
     ],
 )
 def test_user_errors_exit_2_with_one_line(args, message, tmp_path):
@@ -135,6 +144,14 @@ def test_non_rigid_transform_file_is_a_user_error(tmp_path):
 def test_unwritable_output_is_a_user_error(tmp_path):
     done = run_cli("sample", BUNNY, "--sampler", "identity", "--output", str(tmp_path))
     assert done.returncode == 2 and "cannot write" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("suffix", [".xyz", ".npy", ".csv"])
+def test_sample_writes_the_format_its_output_suffix_names(tmp_path, suffix):
+    out = tmp_path / f"some{suffix}"
+    done = run_cli("sample", BUNNY, "--sampler", "random(n=100)", "--output", str(out))
+    assert done.returncode == 0, done.stderr
+    assert len(regpipe.read_cloud(out)) == 100 and not out.read_bytes().startswith(b"ply")
 
 
 def test_console_script_is_installed():

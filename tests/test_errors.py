@@ -71,9 +71,21 @@ def test_degenerate_cloud_through_the_cli_is_reported_not_crashed(tmp_path):
     assert np.isfinite(np.array(data["transform"])).all()
 
 
+def test_relative_error_against_a_zero_diagonal_is_null_not_infinity(tmp_path):
+    np.savetxt(tmp_path / "same.xyz", np.ones((10, 3)))
+    RigidTransform.from_rotvec([0.1, 0.2, 0.05]).save(tmp_path / "truth.txt")
+    done = run_cli("run", str(tmp_path / "same.xyz"), str(tmp_path / "same.xyz"), "--json",
+                   "--ground-truth", str(tmp_path / "truth.txt"))
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    data = json.loads(done.stdout, parse_constant=lambda name: pytest.fail(f"{name} in JSON output"))
+    assert data["translation_error_rel"] is None and data["translation_error"] > 0
+    assert all(row["translation_error"] is not None for row in data["history"])
+
+
 @pytest.mark.parametrize(
     "content, message",
     [
+        ("1 2 3\n1e300 2 3\n", "row 1 has a coordinate beyond +-1e+100"),
         ("1 2 3\nnan 2 3\n", "row 1 is not finite"),
         ("1 2 3\n4 5\n", "bad line"),
         ("", "empty"),

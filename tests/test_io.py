@@ -9,7 +9,7 @@ import plyfile
 import pytest
 
 import regpipe
-from regpipe import InputError, PointCloud, read_cloud, write_ply
+from regpipe import InputError, PointCloud, read_cloud, write_cloud, write_ply
 
 BUNNY_POINTS = 35947
 BUNNY_FACES = 69451
@@ -452,3 +452,30 @@ def test_pts_with_too_few_columns(tmp_path):
     path = tmp_path / "scan.pts"
     path.write_text("2\n1 2\n4 5\n")
     assert_error(path, "at least 3 columns")
+
+
+def test_text_with_a_byte_order_mark(tmp_path):
+    for name, text in (("bom.xyz", "1 2 3\n4 5 6\n"), ("bom.csv", "x,y,z\n1,2,3\n4,5,6\n")):
+        path = tmp_path / name
+        path.write_text("\ufeff" + text, encoding="utf-8")
+        np.testing.assert_array_equal(read_cloud(path).points, [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".npy", ".xyz", ".txt", ".csv", ".pts", ".asc"])
+def test_write_cloud_in_the_format_of_the_suffix_and_read_it_back(tmp_path, cloud, suffix):
+    path = tmp_path / f"out{suffix}"
+    write_cloud(path, cloud)
+    back = read_cloud(path)
+    np.testing.assert_array_equal(back.points, cloud.points)
+    if suffix == ".pts":  # x y z only
+        assert back.normals is None
+    else:
+        np.testing.assert_array_equal(back.normals, cloud.normals)
+    assert path.read_bytes().startswith(b"ply") == (suffix == ".ply")
+
+
+def test_write_cloud_refuses_an_unknown_suffix(tmp_path, cloud):
+    for name in ("out.las", "out"):
+        with pytest.raises(InputError, match="unknown cloud format"):
+            write_cloud(tmp_path / name, cloud)
+        assert not (tmp_path / name).exists()

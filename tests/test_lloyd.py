@@ -51,7 +51,7 @@ def test_lloyd_is_a_builtin_plugin_reachable_as_cvt():
 
 
 @pytest.mark.parametrize("spec, message", [
-    ("lloyd(n=0)", "'n' must be >= 1"),
+    ("lloyd(n=0)", r"'n' must lie in \[1, 100,000,000\]"),
     ("lloyd()", "exactly one of 'n' and 'ratio'"),
     ("lloyd(n=10, ratio=0.5)", "exactly one of 'n' and 'ratio'"),
     ("lloyd(ratio=-1.0)", "'ratio' must be a finite number > 0"),
@@ -265,3 +265,9 @@ def test_symmetric_eigen_matches_numpy():
         np.testing.assert_allclose(values, np.linalg.eigvalsh(a)[::-1], atol=1e-12 * max(1.0, np.abs(a).max()))
         np.testing.assert_allclose(vectors @ vectors.T, np.eye(3), atol=1e-12)
         np.testing.assert_allclose(a @ vectors.T, vectors.T * values, atol=1e-11 * max(1.0, np.abs(a).max()))
+
+
+def test_a_cloud_too_large_for_its_areas_is_refused_not_crashed():
+    cloud = PointCloud(np.random.default_rng(0).random((200, 3)) * 1e40)
+    with pytest.raises(InputError, match=r"spans 1\.\d+e\+40 .* more than the 1e\+30 it handles"):
+        regpipe.create("sampler", "lloyd(ratio=0.5)").sample(cloud, np.random.default_rng(0))

@@ -43,6 +43,11 @@ def test_mapping_and_round_trip():
         ({"size": 1}, "needs a 'name' key"),
         ({"name": 3}, "expected a component name"),
         (42, "expected a component spec"),
+        ("random(n={[1]: 2})", "not a Python literal"),
+        ("random(n={1, [2]})", "not a Python literal"),
+        ("random(n=" + "-" * 5000 + "5)", "cannot parse"),
+        ("random(n=" + "-" * 100_000 + "5)", "more than the 10000 allowed"),
+        ("random(n=" + "[" * 3000 + "]" * 3000 + ")", "cannot parse|not a Python literal"),
     ],
 )
 def test_bad_specs(value, message):

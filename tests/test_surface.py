@@ -73,7 +73,7 @@ def test_errors():
         SurfaceSampler(n=10).sample(PointCloud(POINTS), np.random.default_rng())
     with pytest.raises(InputError, match="zero area"):
         SurfaceSampler(n=10).sample(PointCloud(POINTS, faces=[[0, 1, 3]]), np.random.default_rng())
-    with pytest.raises(SpecError, match="'n' must be >= 1"):
+    with pytest.raises(SpecError, match=r"'n' must lie in \[1, 100,000,000\], got 0"):
         regpipe.default_registry().create("sampler", "surface(n=0)")
     with pytest.raises(SpecError, match="'n' is required"):
         regpipe.default_registry().create("sampler", "surface")

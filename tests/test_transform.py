@@ -81,3 +81,53 @@ def test_load_and_save(tmp_path):
         RigidTransform.load(tmp_path / "bad.txt")
     with pytest.raises(InputError, match="missing.txt"):
         RigidTransform.load(tmp_path / "missing.txt")
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: RigidTransform.from_rotvec([1, 2]), r"rotation vector: expected shape \(3,\)"),
+        (lambda: RigidTransform.from_rotvec("abc"), "rotation vector: expected real numbers"),
+        (lambda: RigidTransform.from_rotvec(np.zeros((2, 3))), r"expected shape \(3,\), got \(2, 3\)"),
+        (lambda: RigidTransform.from_rotvec([np.nan, 0, 0]), "rotation vector: has non-finite"),
+        (lambda: RigidTransform.from_rotvec([0, 0, 0], [1, 2]), r"translation: expected shape \(3,\)"),
+        (lambda: RigidTransform.from_rotvec([0, 0, 0], "ab"), "translation: expected real numbers"),
+        (lambda: RigidTransform.from_rotation_translation(np.eye(2)), r"rotation: expected shape \(3, 3\)"),
+        (lambda: RigidTransform.from_quaternion("abcd"), "quaternion: expected real numbers"),
+        (lambda: RigidTransform.from_quaternion([0, 0, 0, 0]), "not all zero"),
+        (lambda: RigidTransform(np.eye(4, dtype=complex)), "not real numbers"),
+        (lambda: RigidTransform.identity().apply(np.ones((3, 2))), "expected N x 3 points"),
+        (lambda: RigidTransform.identity().apply("xyz"), "expected N x 3 numbers"),
+    ],
+)
+def test_constructors_and_apply_raise_input_error_naming_the_argument(make, message):
+    with pytest.raises(InputError, match=message):
+        make()
+
+
+def test_save_into_a_directory_or_a_missing_folder(tmp_path):
+    for path in (tmp_path, tmp_path / "missing" / "t.txt"):
+        with pytest.raises(InputError, match="cannot write"):
+            RigidTransform.identity().save(path)
+
+
+@pytest.mark.parametrize("content", ["", "# only a comment\n", "\n\n"])
+def test_load_empty_matrix_file_says_so_without_warnings(tmp_path, content, recwarn):
+    path = tmp_path / "t.txt"
+    path.write_text(content)
+    with pytest.raises(InputError, match="holds no numbers"):
+        RigidTransform.load(path)
+    assert not recwarn.list
+
+
+def test_load_accepts_a_byte_order_mark(tmp_path):
+    path = tmp_path / "t.txt"
+    path.write_text("\ufeff" + "\n".join(" ".join(map(str, row)) for row in np.eye(4)), encoding="utf-8")
+    np.testing.assert_array_equal(RigidTransform.load(path).matrix, np.eye(4))
+
+
+def test_load_binary_file(tmp_path):
+    path = tmp_path / "t.txt"
+    path.write_bytes(b"\xff\xfe\x00\x81")
+    with pytest.raises(InputError, match="not a text file"):
+        RigidTransform.load(path)

@@ -83,16 +83,40 @@ def _positive(value) -> str | None:
     return None if math.isfinite(value) and value > 0 else "must be > 0"
 
 
-def _non_negative(value) -> str | None:
-    return None if math.isfinite(value) and value >= 0 else "must be >= 0"
-
-
 def _fraction(value) -> str | None:
     return None if 0 <= value <= 1 else "must lie in [0, 1]"
 
 
 def _open_fraction(value) -> str | None:
     return None if 0 < value <= 1 else "must lie in (0, 1]"
+
+
+# Bounds on what a sweep can sensibly ask for; past them a value is a typo, not an experiment.
+MAX_TIME_LIMIT_S = 1e6  # the pool's wait() overflows past ~2.1e6 s; 11.5 days per task is plenty
+MAX_TASKS = 1_000_000  # problems x pipelines x trials; the task list is built up front
+MAX_OUTLIERS = 0.99  # at most 99 outliers per inlier: n*f/(1-f) points are added
+MAX_DIAGONALS = 1e6  # translations and noise, in target diagonals; more only overflows coordinates
+
+
+def _time_limit(value) -> str | None:
+    return _positive(value) or (None if value <= MAX_TIME_LIMIT_S else f"must be at most {MAX_TIME_LIMIT_S:g} s")
+
+
+def _outliers(value) -> str | None:
+    return None if 0 <= value <= MAX_OUTLIERS else f"must lie in [0, {MAX_OUTLIERS:g}]"
+
+
+def _diagonals(value) -> str | None:
+    return None if 0 <= value <= MAX_DIAGONALS else f"must lie in [0, {MAX_DIAGONALS:g}]"
+
+
+def too_many_tasks(problems: int, pipelines: int, trials: int) -> str | None:
+    """Why a sweep of this size is refused, or None (checked before any task list is built)."""
+    total = problems * pipelines * trials
+    if total <= MAX_TASKS:
+        return None
+    return (f"{problems} problems x {pipelines} pipelines x {trials} trials = {total} tasks; "
+            f"a sweep has at most {MAX_TASKS}")
 
 
 def _range(table: _Table, key: str, default: float, check) -> tuple[float, float]:
@@ -194,9 +218,9 @@ def _problems(raw: Any) -> list:
                 name=name,
                 dataset=table.get("dataset", str),
                 rotation_deg=_range(table, "rotation_deg", 15.0, lambda v: None if 0 <= v <= 180 else "must lie in [0, 180]"),
-                translation_rel=_range(table, "translation_rel", 0.02, _non_negative),
-                noise_rel=table.get("noise_rel", float, 0.0, _non_negative),
-                outliers=table.get("outliers", float, 0.0, lambda v: None if 0 <= v < 1 else "must lie in [0, 1)"),
+                translation_rel=_range(table, "translation_rel", 0.02, _diagonals),
+                noise_rel=table.get("noise_rel", float, 0.0, _diagonals),
+                outliers=table.get("outliers", float, 0.0, _outliers),
                 overlap=table.get("overlap", float, 1.0, _open_fraction),
                 density_gradient=table.get("density_gradient", float, 0.0,
                                            lambda v: None if 0 <= v < 1 else "must lie in [0, 1)"),
@@ -205,7 +229,7 @@ def _problems(raw: Any) -> list:
         else:
             pairs = table.get("pairs", list)
             rotation = _range(table, "init_rotation_deg", 0.0, lambda v: None if 0 <= v <= 180 else "must lie in [0, 180]")
-            translation = _range(table, "init_translation_rel", 0.0, _non_negative)
+            translation = _range(table, "init_translation_rel", 0.0, _diagonals)
             from regpipe.datasets.bunny_scans import SCANS
 
             for j, pair in enumerate(pairs):
@@ -256,20 +280,23 @@ def parse_config(data: Mapping[str, Any], source: str = "") -> BenchConfig:
         pipelines=tuple(_pipelines(top.get("pipelines", Mapping))),
         trials=bench.get("trials", int, 5, lambda v: None if v >= 1 else "must be >= 1"),
         seed=bench.get("seed", int, 0, lambda v: None if v >= 0 else "must be >= 0"),
-        time_limit_s=bench.get("time_limit_s", float, 300.0, _positive),
+        time_limit_s=bench.get("time_limit_s", float, 300.0, _time_limit),
         success_rotation_deg=success.get("rotation_deg", float, 1.0, _positive),
         success_translation_rel=success.get("translation_rel", float, 0.01, _positive),
         source=source,
     )
     for table in (success, bench, top):
         table.finish()
+    problem = too_many_tasks(len(config.problems), len(config.pipelines), config.trials)
+    if problem:
+        raise SpecError(f"bench.trials: {problem}")
     return config
 
 
 def load_config(path: str | Path) -> BenchConfig:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # -sig: skip a byte-order mark
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot read config ({getattr(exc, 'strerror', None) or exc})") from None
     try:

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable
 from multiprocessing.connection import wait
 
 from regpipe.bench.task import failed_record, run_task
-from regpipe.errors import SpecError
+from regpipe.errors import SpecError, one_line
 
 OnResult = Callable[[dict], None]
 
@@ -146,6 +146,25 @@ def _run_json(message: str, time_limit_s: float) -> str:
     return json.dumps(box[0])
 
 
+def _check_address(address: str) -> None:
+    """Refuse a malformed scheduler address now: Client would raise a bare ValueError only when the sweep starts."""
+    from distributed.comm import get_address_host_port, parse_address
+    from distributed.comm.registry import get_backend
+
+    try:
+        if not address.strip():
+            raise ValueError("empty address")
+        scheme, _ = parse_address(address)
+        get_backend(scheme)
+        if scheme in ("tcp", "tls", "ws", "wss"):  # host:port schemes; the port must be a real one
+            _, port = get_address_host_port(address if "://" in address else f"tcp://{address}")
+            if not 0 < port < 65536:
+                raise ValueError(f"port {port} is not in 1..65535")
+    except ValueError as exc:
+        raise SpecError(f"--scheduler {address!r}: not a Dask scheduler address ({one_line(exc)}); "
+                        f"expected e.g. tcp://HOST:8786") from None
+
+
 class DaskExecutor:
     """Tasks on a Dask cluster: ``scheduler`` address, or a LocalCluster on 127.0.0.1 when None."""
 
@@ -156,6 +175,8 @@ class DaskExecutor:
             import distributed  # noqa: F401
         except ImportError:
             raise SpecError("--executor dask needs dask.distributed: pip install 'regpipe[dask]'") from None
+        if scheduler is not None:
+            _check_address(scheduler)
         self.scheduler, self.workers, self.time_limit_s = scheduler, workers, time_limit_s
 
     def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:

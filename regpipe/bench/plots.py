@@ -62,7 +62,8 @@ def convergence(records: list[dict], problem: str, out: Path, thresholds: tuple[
             ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
             ax.grid(True, which="both", alpha=0.3)
-    axes[0, 1].legend(fontsize="small")
+    if axes[0, 1].get_legend_handles_labels()[0]:  # no finished trial, no line: a legend would only warn
+        axes[0, 1].legend(fontsize="small")
     fig.suptitle(f"{problem}: median error over trials (dots: time to accuracy; dashed: success threshold)")
     path = out / f"convergence_{slug(problem)}.png"
     fig.savefig(path, dpi=110)

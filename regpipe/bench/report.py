@@ -23,7 +23,8 @@ def build_report(out: Path) -> list[dict]:
     thresholds = DEFAULT_THRESHOLDS
     config_text = ""
     if (out / "config.toml").exists():
-        config_text = (out / "config.toml").read_text(encoding="utf-8")
+        # shown as it is; undecodable bytes must not cost the report (load_config below says what is wrong)
+        config_text = (out / "config.toml").read_bytes().decode("utf-8", errors="replace")
         try:
             config = load_config(out / "config.toml")
             thresholds = (config.success_rotation_deg, config.success_translation_rel)

@@ -8,7 +8,6 @@ sampling seed differs.
 
 from __future__ import annotations
 
-import math
 import time
 import traceback
 import zlib
@@ -17,10 +16,11 @@ from typing import Any
 import attrs
 import numpy as np
 
-from regpipe.bench.config import BenchConfig, ScanPair, Synthetic
+from regpipe.bench.config import BenchConfig, ScanPair, Synthetic, too_many_tasks
 from regpipe.bench.problems import make_problem
-from regpipe.errors import RegpipeError
+from regpipe.errors import RegpipeError, SpecError
 from regpipe.pipeline import Pipeline
+from regpipe.result import json_safe
 from regpipe.spec import parse_spec
 
 
@@ -49,6 +49,10 @@ def task_seed(base: int, task: Task) -> int:
 
 
 def tasks_of(config: BenchConfig) -> list[Task]:
+    # checked again here: `--trials` replaces bench.trials after the config was validated
+    problem = too_many_tasks(len(config.problems), len(config.pipelines), config.trials)
+    if problem:
+        raise SpecError(f"too many tasks: {problem} (lower bench.trials or --trials)")
     return [Task(p.name, q.name, t) for p in config.problems for q in config.pipelines for t in range(config.trials)]
 
 
@@ -74,10 +78,6 @@ def _problem_from(data: dict[str, Any]) -> Synthetic | ScanPair:
     return Synthetic(**data) if kind == "synthetic" else ScanPair(**data)
 
 
-def _finite(value: float | None) -> float | None:
-    return value if value is not None and math.isfinite(value) else None
-
-
 def base_record(data: dict[str, Any]) -> dict[str, Any]:
     return {**data["task"], "seed": data["seed"], "problem_seed": data["problem_seed"]}
 
@@ -92,13 +92,14 @@ def run_task(data: dict[str, Any]) -> dict[str, Any]:
     """Run one task from its payload; never raises (errors become status 'error')."""
     start = time.perf_counter()
     try:
-        return _run(data)
+        record = _run(data)
     except RegpipeError as exc:
-        return failed_record(data, "error", f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
+        record = failed_record(data, "error", f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
     except Exception as exc:  # a crashing plugin must not end the sweep
         last = traceback.extract_tb(exc.__traceback__)[-1]
         where = f" ({last.filename.rsplit('/', 1)[-1]}:{last.lineno})"
-        return failed_record(data, "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - start)
+        record = failed_record(data, "error", f"{type(exc).__name__}: {exc}{where}", time.perf_counter() - start)
+    return json_safe(record)  # an error relative to a zero diagonal is inf: null in JSON
 
 
 def _run(data: dict[str, Any]) -> dict[str, Any]:
@@ -132,7 +133,7 @@ def _run(data: dict[str, Any]) -> dict[str, Any]:
         "initial_rotation_deg": problem.initial_rotation_deg,
         "rotation_error_deg": e.rotation_deg,
         "translation_error": e.translation,
-        "translation_error_rel": _finite(e.translation_rel),
+        "translation_error_rel": e.translation_rel,
         "iterations": r.iterations,
         "converged": r.converged,
         "stop_reason": r.stop_reason,

@@ -23,3 +23,27 @@ def at_least_one(instance, attribute, value) -> None:
 def open_unit_interval(instance, attribute, value) -> None:
     if value is not None and not (0.0 < value <= 1.0):
         raise ValueError(f"parameter {attribute.name!r} must lie in (0, 1], got {value!r}")
+
+
+#: Most points a sampler may be asked to make (about 2.4 GB of coordinates alone).
+MAX_SAMPLE_POINTS = 100_000_000
+
+
+def point_count(instance, attribute, value) -> None:
+    if value is not None and not 1 <= value <= MAX_SAMPLE_POINTS:
+        raise ValueError(f"parameter {attribute.name!r} must lie in [1, {MAX_SAMPLE_POINTS:,}], got {value!r}")
+
+
+def seed_value(instance, attribute, value) -> None:
+    if value is not None and value < 0:
+        raise ValueError(f"parameter {attribute.name!r} must be a non-negative integer or None, got {value!r}")
+
+
+#: More threads than this is a typo, and some libraries crash on it.
+MAX_THREADS = 1024
+
+
+def thread_count(instance, attribute, value) -> None:
+    """-1 (all cores) or 1..MAX_THREADS, as scipy's ``workers`` takes."""
+    if value is not None and not (value == -1 or 1 <= value <= MAX_THREADS):
+        raise ValueError(f"parameter {attribute.name!r} must be -1 (all cores) or 1..{MAX_THREADS}, got {value!r}")

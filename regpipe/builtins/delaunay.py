@@ -34,6 +34,8 @@ from regpipe.hookspecs import hookimpl
 
 #: Relative thickness below which Qhull's triangulation can no longer be trusted to be Delaunay.
 _THINNEST = 1e-11
+#: A larger tolerance would project clouds that are not flat, and the answers would no longer be exact.
+MAX_FLAT_TOLERANCE = 1e-3
 #: Vertices, spread at random, tried as starts for queries without a hint.
 _SEEDS = 256
 
@@ -227,8 +229,8 @@ class DelaunayIndex(Unbuilt):
 
     flat_tolerance: float = attrs.field(
         default=1e-10,
-        validator=non_negative,
-        metadata={"doc": "thickness (x extent) below which a cloud is triangulated as flat"},
+        validator=[non_negative, attrs.validators.le(MAX_FLAT_TOLERANCE)],
+        metadata={"doc": f"thickness (x extent) below which a cloud is triangulated as flat (at most {MAX_FLAT_TOLERANCE:g})"},
     )
     _tri: _Triangulation | None = attrs.field(default=None, init=False, repr=False)
 

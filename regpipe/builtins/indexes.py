@@ -7,7 +7,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
-from regpipe.builtins._validators import at_least_one
+from regpipe.builtins._validators import at_least_one, thread_count
 from regpipe.builtins.brute import BruteForceIndex
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
@@ -20,7 +20,7 @@ class KDTreeIndex(Unbuilt):
     """scipy's cKDTree, queried on all cores (hints are not used)."""
 
     leafsize: int = attrs.field(default=16, validator=at_least_one, metadata={"doc": "points per leaf"})
-    workers: int = attrs.field(default=-1, metadata={"doc": "query threads (-1: all cores)"})
+    workers: int = attrs.field(default=-1, validator=thread_count, metadata={"doc": "query threads (-1: all cores)"})
     _tree: cKDTree | None = attrs.field(default=None, init=False, repr=False)
 
     def build(self, points: np.ndarray) -> KDTreeIndex:

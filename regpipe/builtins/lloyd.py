@@ -26,7 +26,7 @@ import attrs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regpipe.builtins._validators import at_least_one, non_negative, positive
+from regpipe.builtins._validators import at_least_one, non_negative, point_count, positive, seed_value
 from regpipe.builtins.surface import triangle_areas
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
@@ -71,7 +71,7 @@ def _one_of(*values):
 class LloydSampler:
     """n points spread evenly over the surface by Lloyd's centroidal Voronoi iteration (n may exceed the input)."""
 
-    n: int | None = attrs.field(default=None, validator=at_least_one, metadata={"doc": "points to produce"})
+    n: int | None = attrs.field(default=None, validator=point_count, metadata={"doc": "points to produce"})
     ratio: float | None = attrs.field(
         default=None, validator=positive, metadata={"doc": "points to produce, as a multiple of the input's count"}
     )
@@ -93,7 +93,7 @@ class LloydSampler:
         metadata={"doc": "initial sites: farthest-point order, voxel centroids, or weighted random samples"},
     )
     seed: int | None = attrs.field(
-        default=None, metadata={"doc": "own seed; default: the generator the pipeline passes"}
+        default=None, validator=seed_value, metadata={"doc": "own seed; default: the generator the pipeline passes"}
     )
     neighbors: int = attrs.field(
         default=8, validator=at_least_one,
@@ -121,6 +121,9 @@ class LloydSampler:
         from regpipe.builtins import _lloyd_kernels as kernels
 
         cloud.require(1, "lloyd sampling")
+        if cloud.diagonal > MAX_EXTENT:  # its areas and energies would overflow
+            raise InputError(f"lloyd sampling: the cloud spans {cloud.diagonal:.3g} (bounding-box diagonal), more than "
+                             f"the {MAX_EXTENT:g} it handles: scale the data")
         count = self.n if self.n is not None else max(1, round(self.ratio * len(cloud)))
         if self.seed is not None:
             rng = np.random.default_rng(self.seed)
@@ -156,6 +159,10 @@ class LloydSampler:
         if self.projection == "snap":  # damped steps and reseeds can leave a site between input points
             run.snap_to_inputs()
         return run.output(), report
+
+
+#: Largest bounding-box diagonal Lloyd resampling handles; beyond it areas and energies overflow.
+MAX_EXTENT = 1e30
 
 
 # density samples ---------------------------------------------------------------

@@ -9,7 +9,7 @@ from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError
 from regpipe.hookspecs import hookimpl
-from regpipe.builtins._validators import at_least_one, open_unit_interval, positive
+from regpipe.builtins._validators import at_least_one, open_unit_interval, positive, seed_value
 
 
 @attrs.frozen
@@ -29,7 +29,7 @@ class RandomSampler:
         default=None, validator=open_unit_interval, metadata={"doc": "fraction of points to keep"}
     )
     seed: int | None = attrs.field(
-        default=None, metadata={"doc": "own seed; default: the generator the pipeline passes"}
+        default=None, validator=seed_value, metadata={"doc": "own seed; default: the generator the pipeline passes"}
     )
 
     def __attrs_post_init__(self) -> None:
@@ -62,10 +62,14 @@ class VoxelSampler:
         cloud.require(1, "voxel sampling")
         points = cloud.points
         origin = points.min(axis=0) - 0.5 * self.size
+        # Judge the grid in floating point first: a cast of too many cells to int64 would silently wrap.
+        with np.errstate(over="ignore"):
+            cells_per_axis = np.ptp(points, axis=0) / self.size + 1.0
+            too_many = not np.isfinite(cells_per_axis).all() or float(np.prod(cells_per_axis + 1.0)) >= 2.0**62
+        if too_many:
+            raise InputError(f"voxel size {self.size} is too small for a cloud of extent {np.ptp(points, axis=0)}")
         cells = np.floor((points - origin) / self.size).astype(np.int64)
         extent = cells.max(axis=0) + 1
-        if float(np.prod(extent.astype(np.float64))) >= 2.0**62:
-            raise InputError(f"voxel size {self.size} is too small for a cloud of extent {np.ptp(points, axis=0)}")
         keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
         _, voxel, counts = np.unique(keys, return_inverse=True, return_counts=True)
         centroids = _sum_by(voxel, points, len(counts)) / counts[:, None]

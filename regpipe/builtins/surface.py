@@ -5,7 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 
-from regpipe.builtins._validators import at_least_one
+from regpipe.builtins._validators import point_count, seed_value
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError
@@ -64,9 +64,9 @@ class SurfaceSampler:
     normals when the mesh has them.
     """
 
-    n: int = attrs.field(validator=at_least_one, metadata={"doc": "points to draw"})
+    n: int = attrs.field(validator=point_count, metadata={"doc": "points to draw"})
     seed: int | None = attrs.field(
-        default=None, metadata={"doc": "own seed; default: the generator the pipeline passes"}
+        default=None, validator=seed_value, metadata={"doc": "own seed; default: the generator the pipeline passes"}
     )
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:

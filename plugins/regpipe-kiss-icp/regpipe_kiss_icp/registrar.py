@@ -58,8 +58,8 @@ class KissICP:
     )
     num_threads: int | None = attrs.field(
         default=None,
-        validator=attrs.validators.optional(attrs.validators.ge(1)),
-        metadata={"doc": "threads (None: all cores)"},
+        validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(1024)]),
+        metadata={"doc": "threads (None: all cores; at most 1024)"},
     )
 
     uses_index = False  # KISS-ICP searches its own voxel hash map

@@ -133,3 +133,8 @@ def test_parameters_are_checked():
         regpipe.create("registrar", "kiss-icp(voxel_size=0)")
     with pytest.raises(SpecError, match="max_points_per_voxel"):
         regpipe.create("registrar", "kiss-icp(max_points_per_voxel=0)")
+
+
+def test_absurd_thread_count_is_refused():
+    with pytest.raises(SpecError, match="'num_threads' must be <= 1024"):
+        regpipe.create("registrar", "kiss-icp(num_threads=100000)")

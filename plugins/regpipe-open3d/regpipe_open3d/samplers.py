@@ -36,6 +36,10 @@ class Open3DVoxelSampler:
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
         cloud.require(1, "open3d-voxel sampling")
+        cells = float(np.ptp(cloud.points, axis=0).max()) / self.size
+        if cells > 2**31 - 1:  # Open3D counts voxels per axis in a C int and raises a bare RuntimeError beyond
+            raise InputError(f"open3d-voxel: voxel size {self.size:g} is too small for a cloud of extent "
+                             f"{np.ptp(cloud.points, axis=0).max():.6g} (more than 2^31 voxels along an axis)")
         out = to_open3d(cloud).voxel_down_sample(self.size)
         if out.has_normals():
             out.normalize_normals()
@@ -57,7 +61,9 @@ class Open3DRandomSampler(_CountOrRatio):
         default=None, validator=_ratio, metadata={"doc": "fraction of points to keep"}
     )
     seed: int | None = attrs.field(
-        default=None, metadata={"doc": "own seed; default: the generator the pipeline passes"}
+        default=None,
+        validator=attrs.validators.optional(attrs.validators.ge(0)),
+        metadata={"doc": "own seed; default: the generator the pipeline passes"},
     )
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:

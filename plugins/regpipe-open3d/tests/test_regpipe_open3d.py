@@ -248,3 +248,14 @@ def test_pipeline_builds_no_index_for_open3d_registrars(small_pair):
 
     report = regpipe.Pipeline(index=CountingIndex(), registrar="open3d-icp").run(source, target)
     assert CountingIndex.builds == 0 and report.result.fitness == 1.0
+
+
+def test_voxel_size_too_small_for_open3d_is_an_input_error():
+    cloud = PointCloud(np.random.default_rng(0).random((50, 3)) * 1e12)
+    with pytest.raises(InputError, match="more than 2\\^31 voxels along an axis"):
+        regpipe.create("sampler", "open3d-voxel(size=1e-3)").sample(cloud, np.random.default_rng(0))
+
+
+def test_negative_seed_is_refused():
+    with pytest.raises(SpecError, match="'seed' must be >= 0"):
+        regpipe.create("sampler", "open3d-random(n=5, seed=-1)")

@@ -6,6 +6,9 @@ import os
 
 import attrs
 
+#: small_gicp crashes (segfault) on absurd thread counts; more than this is a typo.
+MAX_THREADS = 1024
+
 
 def all_cores() -> int:
     try:
@@ -15,7 +18,7 @@ def all_cores() -> int:
 
 
 def threads_field(doc: str = "threads (None: all cores)"):
-    return attrs.field(default=None, validator=attrs.validators.optional(attrs.validators.ge(1)), metadata={"doc": doc})
+    return attrs.field(default=None, validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)]), metadata={"doc": doc})
 
 
 def resolve(num_threads: int | None) -> int:

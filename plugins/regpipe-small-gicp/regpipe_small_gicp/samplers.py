@@ -5,9 +5,9 @@ from __future__ import annotations
 import attrs
 import numpy as np
 import small_gicp
-from regpipe import PointCloud
+from regpipe import InputError, PointCloud
 
-from regpipe_small_gicp._threads import resolve
+from regpipe_small_gicp._threads import MAX_THREADS, resolve
 
 
 @attrs.frozen
@@ -18,18 +18,22 @@ class SmallGICPVoxelSampler:
     voxels in parallel and may return slightly more points from run to run
     (its documentation says up to 10%), so the default is one thread, which
     keeps the sampler's output repeatable.  Voxel coordinates must fit in
-    21 bits: points farther than about 10^6 voxels from the origin are ignored
-    by small_gicp.
+    21 bits: a cloud with points 2^20 voxels or more from the origin is
+    refused (small_gicp would drop those points with a warning each).
     """
 
     size: float = attrs.field(validator=attrs.validators.gt(0), metadata={"doc": "voxel edge length"})
     num_threads: int | None = attrs.field(
         default=1,
-        validator=attrs.validators.optional(attrs.validators.ge(1)),
+        validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)]),
         metadata={"doc": "threads (None: all cores; more than 1 is not repeatable)"},
     )
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
         cloud.require(1, "small-gicp-voxel sampling")
+        reach = float(np.abs(cloud.points).max()) / self.size
+        if reach >= 2**20:
+            raise InputError(f"small-gicp-voxel: points lie up to {reach:.3g} voxels of size {self.size:g} from the "
+                             "origin; small_gicp's voxel coordinates reach 2^20 (1,048,576): use a larger size")
         out = small_gicp.voxelgrid_sampling(cloud.points, self.size, resolve(self.num_threads))
         return PointCloud(out.points()[:, :3])

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import regpipe
-from regpipe import InputError, PointCloud, RigidTransform
+from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
     angle_to,
     cli,
@@ -184,3 +184,17 @@ def test_vgicp_default_voxel_is_two_percent_of_the_target_diagonal(small_pair):
     ).register(source, target, RigidTransform.identity(), None)
     np.testing.assert_array_equal(default.transform.matrix, explicit.transform.matrix)
     assert not np.array_equal(default.transform.matrix, other.transform.matrix)
+
+
+@pytest.mark.parametrize("spec", ["small-gicp-kdtree(num_threads=1000000)", "small-gicp-icp(num_threads=2000)",
+                                  "small-gicp-voxel(size=1, num_threads=1025)"])
+def test_absurd_thread_counts_are_refused_before_small_gicp_sees_them(spec):
+    kind = "index" if "kdtree" in spec else "sampler" if "voxel" in spec else "registrar"
+    with pytest.raises(SpecError, match="'num_threads' must be <= 1024"):
+        regpipe.create(kind, spec)
+
+
+def test_voxel_grid_beyond_small_gicps_coordinate_range_is_refused():
+    cloud = PointCloud(np.random.default_rng(0).random((50, 3)) * 1e7)
+    with pytest.raises(InputError, match=r"small_gicp's voxel coordinates reach 2\^20"):
+        regpipe.create("sampler", "small-gicp-voxel(size=1.0)").sample(cloud, np.random.default_rng(0))

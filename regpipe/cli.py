@@ -254,7 +254,7 @@ def cmd_bench(args) -> int:
     if args.trials is not None:
         config = attrs.evolve(config, trials=args.trials)
     check_components(config)
-    if args.scheduler and args.executor != "dask":
+    if args.scheduler is not None and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
     if args.executor == "dask":
         executor = DaskExecutor(args.scheduler, args.workers, config.time_limit_s)

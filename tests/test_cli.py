@@ -1,5 +1,6 @@
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import regpipe
 from conftest import moved, run_cli
 
 BUNNY = "dataset:stanford-bunny"
+QUICK = str(Path(__file__).parents[1] / "examples" / "quick.toml")
 
 
 @pytest.fixture(scope="module")
@@ -121,6 +123,7 @@ def test_plugins_lists_builtins_ok():
          "'n' must lie in [1, 100,000,000], got 1000000000"),
         (["sample", BUNNY, "--sampler", "voxel(size=1e-300)", "--output", "o.ply"], "voxel size 1e-300 is too small"),
         (["sample", BUNNY, "--sampler", "identity", "--output", "o.las"], "o.las: unknown cloud format '.las'"),
+        (["bench", QUICK, "--out", "q", "--scheduler", ""], "--scheduler needs --executor dask"),
         (["run", BUNNY, BUNNY, "--index", "kdtree(workers=0)"], "'workers' must be -1 (all cores) or 1..1024, got 0"),
         (["run", BUNNY, BUNNY, "--index", "delaunay(flat_tolerance=0.5)"], "'flat_tolerance' must be <= 0.001"),
     ],

@@ -113,13 +113,13 @@ def _read_ply(path: Path) -> PointCloud:
         if key is not None and len(face.data):
             lists = face[key]
             if lists.dtype != object:  # read with the known length: already an M x 3 array
-                faces = np.array(lists, dtype=np.int64)
+                faces = np.asarray(lists)  # PointCloud checks the indices (whole numbers, in range)
             else:
                 lengths = np.fromiter((len(f) for f in lists), dtype=np.int64, count=len(lists))
                 if (lengths != 3).any():
                     raise InputError(
                         f"{path}: only triangle faces are supported (found faces of {sorted(set(lengths.tolist()))} vertices)")
-                faces = np.vstack(lists).astype(np.int64)
+                faces = np.vstack(lists)
     return _checked(path, points, normals, faces)
 
 

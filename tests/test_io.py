@@ -479,3 +479,13 @@ def test_write_cloud_refuses_an_unknown_suffix(tmp_path, cloud):
         with pytest.raises(InputError, match="unknown cloud format"):
             write_cloud(tmp_path / name, cloud)
         assert not (tmp_path / name).exists()
+
+
+def test_ply_float_face_indices_that_are_not_whole_are_refused(tmp_path):
+    path = tmp_path / "float-faces.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                    "element face 1\nproperty list uchar float vertex_indices\nend_header\n"
+                    "0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n")
+    assert_error(path, "whole numbers")
+    path.write_text(path.read_text().replace("3 0 1.5 2", "3 0 1 2"))
+    assert read_cloud(path).faces.tolist() == [[0, 1, 2]]

@@ -7,7 +7,7 @@ import pytest
 
 import regpipe
 from regpipe import PointCloud, SpecError
-from regpipe.testing import only_plugin, run_cli
+from regpipe.testing import check_sampler, only_plugin, run_cli
 
 
 def regpipe_cli(*args: str):
@@ -76,3 +76,7 @@ def test_agrees_with_open3d_where_the_open3d_plugin_is_installed():
     ours = sample("farthest-point(n=200)", cloud, seed=3).points
     theirs = sample("open3d-farthest(n=200)", cloud, seed=3).points  # Open3D keeps the input's order
     np.testing.assert_array_equal(np.unique(ours, axis=0), np.unique(theirs, axis=0))
+
+
+def test_keeps_the_sampler_contract():
+    check_sampler("farthest-point(n=300)")  # regpipe.testing: new cloud, input untouched, repeatable, in bounds

@@ -10,6 +10,7 @@ import regpipe
 from regpipe import PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
     angle_to,
+    check_registrar,
     cli,
     installed_components,
     listing,
@@ -138,3 +139,7 @@ def test_parameters_are_checked():
 def test_absurd_thread_count_is_refused():
     with pytest.raises(SpecError, match="'num_threads' must be <= 1024"):
         regpipe.create("registrar", "kiss-icp(num_threads=100000)")
+
+
+def test_registrar_keeps_the_contract():
+    check_registrar("kiss-icp")  # regpipe.testing: exact copy recovered, degenerate clouds handled

@@ -8,6 +8,9 @@ import pytest
 import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
+    check_index,
+    check_registrar,
+    check_sampler,
     cli,
     installed_components,
     listing,
@@ -259,3 +262,18 @@ def test_voxel_size_too_small_for_open3d_is_an_input_error():
 def test_negative_seed_is_refused():
     with pytest.raises(SpecError, match="'seed' must be >= 0"):
         regpipe.create("sampler", "open3d-random(n=5, seed=-1)")
+
+
+# the role contracts (regpipe.testing) ----------------------------------------------------------------------
+@pytest.mark.parametrize("spec", ["open3d-icp(max_iterations=100)", "open3d-icp-plane", "open3d-gicp"])
+def test_registrars_keep_the_contract(spec):
+    check_registrar(spec)
+
+
+@pytest.mark.parametrize("spec", ["open3d-voxel(size=0.004)", "open3d-random(ratio=0.5)", "open3d-farthest(n=300)"])
+def test_samplers_keep_the_contract(spec):
+    check_sampler(spec)
+
+
+def test_index_keeps_the_contract():
+    check_index("open3d-kdtree")

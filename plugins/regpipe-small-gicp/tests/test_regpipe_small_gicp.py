@@ -10,6 +10,9 @@ import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
     angle_to,
+    check_index,
+    check_registrar,
+    check_sampler,
     cli,
     installed_components,
     listing,
@@ -198,3 +201,14 @@ def test_voxel_grid_beyond_small_gicps_coordinate_range_is_refused():
     cloud = PointCloud(np.random.default_rng(0).random((50, 3)) * 1e7)
     with pytest.raises(InputError, match=r"small_gicp's voxel coordinates reach 2\^20"):
         regpipe.create("sampler", "small-gicp-voxel(size=1.0)").sample(cloud, np.random.default_rng(0))
+
+
+# the role contracts (regpipe.testing) ----------------------------------------------------------------------
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_registrars_keep_the_contract(spec):
+    check_registrar(spec)
+
+
+def test_sampler_and_index_keep_the_contract():
+    check_sampler("small-gicp-voxel(size=0.004)")
+    check_index("small-gicp-kdtree")

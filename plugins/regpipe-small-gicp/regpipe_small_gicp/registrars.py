@@ -19,6 +19,7 @@ import numpy as np
 import small_gicp
 from regpipe import PointCloud, RegistrationResult, RigidTransform
 
+from regpipe_small_gicp._messages import caught_library_output
 from regpipe_small_gicp._threads import resolve, threads_field
 from regpipe_small_gicp.indexes import nearest
 
@@ -60,9 +61,17 @@ class _SmallGICPRegistrar:
         threads = resolve(self.num_threads)
         distance = math.inf if self.max_correspondence_distance is None else float(self.max_correspondence_distance)
         target_cloud, source_cloud = small_gicp.PointCloud(target.points), small_gicp.PointCloud(source.points)
-        tree = small_gicp.KdTree(target_cloud, threads)
-        initial_matrix = np.array(initial.matrix)
-        found = self._align(target_cloud, source_cloud, tree, initial_matrix, distance, threads, target.diagonal)
+        with caught_library_output() as messages:
+            tree = small_gicp.KdTree(target_cloud, threads)
+            initial_matrix = np.array(initial.matrix)
+            found = self._align(target_cloud, source_cloud, tree, initial_matrix, distance, threads, target.diagonal)
+        result = self._result(found, tree, source, initial, distance, threads)
+        if messages:
+            said = "; ".join(dict.fromkeys(messages))  # once each, in order
+            result = attrs.evolve(result, notes=f"{result.notes} small_gicp said: {said}")
+        return result
+
+    def _result(self, found, tree, source, initial, distance, threads) -> RegistrationResult:
         iterations = int(found.iterations) + 1  # small_gicp gives the 0-based index of its last iteration
         if not np.isfinite(found.T_target_source).all():
             return RegistrationResult(

@@ -19,6 +19,7 @@ from regpipe.testing import (
     only_plugin,
     rotated,
     run_all,
+    run_cli,
     shadowing,
 )
 
@@ -212,3 +213,12 @@ def test_registrars_keep_the_contract(spec):
 def test_sampler_and_index_keep_the_contract():
     check_sampler("small-gicp-voxel(size=0.004)")
     check_index("small-gicp-kdtree")
+
+
+def test_small_gicps_own_warnings_go_to_notes_not_to_stderr(tmp_path):
+    np.savetxt(tmp_path / "four.xyz", np.random.default_rng(0).random((4, 3)))
+    done = run_cli("run", str(tmp_path / "four.xyz"), str(tmp_path / "four.xyz"), "--registrar", "small-gicp-gicp",
+                   "--json", env=only_plugin(PLUGIN))
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    notes = json.loads(done.stdout)["notes"]
+    assert "small_gicp said: warning: target point cloud is too small. |target|=4" in notes

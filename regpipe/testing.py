@@ -87,6 +87,18 @@ def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> R
     return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
 
 
+def moved_bunny_files(folder: Path, angle_deg: float = 15.0, translation_fraction: float = 0.02):
+    """The bundled Bunny moved by :func:`rotated`, for the CLI: (truth, FOLDER/target.npy, FOLDER/truth.txt)."""
+    from regpipe import datasets
+
+    bunny = datasets.load("stanford-bunny")
+    truth = rotated(angle_deg, translation_fraction, bunny.diagonal)
+    folder = Path(folder)
+    np.save(folder / "target.npy", bunny.transformed(truth).points)
+    truth.save(folder / "truth.txt")
+    return truth, folder / "target.npy", folder / "truth.txt"
+
+
 def angle_to(truth: RigidTransform, result: RegistrationResult) -> float:
     """Rotation error of ``result`` against ``truth``, in degrees."""
     return (result.transform @ truth.inverse()).angle_deg

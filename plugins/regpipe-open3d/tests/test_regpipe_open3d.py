@@ -8,6 +8,7 @@ import pytest
 import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
+    moved_bunny_files,
     check_index,
     check_registrar,
     check_sampler,
@@ -39,11 +40,7 @@ def bunny() -> PointCloud:
 @pytest.fixture(scope="module")
 def moved_pair(bunny, tmp_path_factory):
     """The bunny moved by 15 degrees and 2% of its diagonal, written as files for the CLI."""
-    folder = tmp_path_factory.mktemp("pair")
-    truth = rotated(15.0, 0.02, bunny.diagonal)
-    np.save(folder / "target.npy", bunny.transformed(truth).points)
-    np.savetxt(folder / "truth.txt", truth.matrix)
-    return truth, folder / "target.npy", folder / "truth.txt"
+    return moved_bunny_files(tmp_path_factory.mktemp("pair"))
 
 
 @pytest.fixture(scope="module")

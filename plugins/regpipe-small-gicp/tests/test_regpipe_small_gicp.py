@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
+    moved_bunny_files,
     angle_to,
     check_index,
     check_registrar,
@@ -40,9 +41,7 @@ def bunny() -> PointCloud:
 def cli_results(bunny, tmp_path_factory):
     """Every CLI call of this module, run side by side once."""
     folder = tmp_path_factory.mktemp("pair")
-    truth = rotated(15.0, 0.02, bunny.diagonal)
-    np.save(folder / "target.npy", bunny.transformed(truth).points)
-    np.savetxt(folder / "truth.txt", truth.matrix)
+    truth, _, _ = moved_bunny_files(folder)
     commands = {
         name: cli("run", "dataset:stanford-bunny", str(folder / "target.npy"), "--registrar", name,
                   "--ground-truth", str(folder / "truth.txt"), "--json", env=only_plugin(PLUGIN))

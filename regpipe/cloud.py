@@ -50,10 +50,12 @@ def _points(value) -> np.ndarray:
 def _faces(value) -> np.ndarray | None:
     if value is None:
         return None
-    array = np.asarray(value) if not isinstance(value, np.ndarray) else value
-    if array.dtype.kind == "f" and array.size and not (np.isfinite(array).all() and (array == np.round(array)).all()):
+    if isinstance(value, np.ndarray) and value.dtype.kind in "iu":  # the usual case: no float round trip
+        return _frozen_array(value, np.int64, "faces", columns=3)
+    array = _frozen_array(value, np.float64, "faces", columns=3)  # floats, bools, lists: checked before the cast
+    if not (np.isfinite(array).all() and (array == np.round(array)).all()):
         raise InputError("faces: vertex indices must be whole numbers")
-    if array.dtype.kind == "f" and array.size and np.abs(array).max() >= 2**62:
+    if array.size and np.abs(array).max() >= 2**62:
         raise InputError("faces: vertex indices out of range")
     return _frozen_array(array, np.int64, "faces", columns=3)
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from regpipe.cloud import PointCloud
 from regpipe.registry import Registry
 from regpipe.result import RegistrationResult
 from regpipe.transform import RigidTransform
@@ -121,6 +122,7 @@ def check_index(spec: str, registry: Registry | None = None) -> None:
     """
     from scipy.spatial import cKDTree
 
+    from regpipe.builtins.icp import takes_hint
     from regpipe.errors import InputError
     from regpipe.registry import default_registry
 
@@ -132,13 +134,13 @@ def check_index(spec: str, registry: Registry | None = None) -> None:
     reference = cKDTree(targets)
     index = registry.create("index", spec).build(targets)
     hints = {"none": None, "wrong": rng.integers(-1, len(targets), len(queries)).astype(np.int64)}
-    takes_hint = "hint" in __import__("inspect").signature(index.query).parameters
+    hinted = takes_hint(index)  # the same test icp applies before passing hints
     for bound in (None, 0.15):
         expected, _ = reference.query(queries, distance_upper_bound=np.inf if bound is None else bound)
         for name, hint in hints.items():
-            if hint is not None and not takes_hint:
+            if hint is not None and not hinted:
                 continue
-            distances, indices = index.query(queries, bound, hint=hint) if takes_hint else index.query(queries, bound)
+            distances, indices = index.query(queries, bound, hint=hint) if hinted else index.query(queries, bound)
             distances, indices = np.asarray(distances), np.asarray(indices)
             assert distances.dtype == np.float64 and indices.dtype == np.int64, (
                 f"{spec}: query must return float64 distances and int64 rows, got {distances.dtype}, {indices.dtype}")
@@ -151,7 +153,7 @@ def check_index(spec: str, registry: Registry | None = None) -> None:
             actual = np.linalg.norm(targets[indices[hit]] - queries[hit], axis=1)
             np.testing.assert_allclose(actual, expected[hit], rtol=1e-9, atol=1e-12,
                                        err_msg=f"{spec}: returned rows are not at the returned distances")
-        if takes_hint:  # the answers themselves as hints
+        if hinted:  # the answers themselves as hints
             _, good = reference.query(queries)
             distances, _ = index.query(queries, bound, hint=good.astype(np.int64))
             np.testing.assert_allclose(np.where(np.isfinite(expected), distances, 0.0),
@@ -170,7 +172,6 @@ def check_sampler(spec: str, registry: Registry | None = None, cloud=None) -> No
     A new finite PointCloud inside the input's bounding box, the input untouched,
     and the same output from the same generator state.
     """
-    from regpipe.cloud import PointCloud
     from regpipe.registry import default_registry
 
     registry = registry or default_registry()
@@ -218,8 +219,6 @@ def check_registrar(spec: str, registry: Registry | None = None, *, max_rotation
     assert error < max_rotation_error_deg, f"{spec}: {error:.3g} degrees off on an exact copy moved by 10 degrees"
     line = np.outer(np.linspace(0.0, 1.0, 40), [1.0, 2.0, 3.0])
     for name, points in (("all points equal", np.ones((40, 3))), ("all points on a line", line)):
-        from regpipe.cloud import PointCloud
-
         degenerate = PointCloud(points)
         try:
             outcome = run(degenerate, degenerate)

@@ -99,3 +99,8 @@ def test_diagonal_select_and_transform():
 def test_require():
     with pytest.raises(InputError, match="at least 3 points"):
         PointCloud(np.zeros((2, 3))).require(3, "icp")
+
+
+def test_ragged_faces_are_an_input_error():
+    with pytest.raises(InputError, match="faces: cannot be read as an array"):
+        PointCloud(np.zeros((3, 3)), faces=[[0, 1], [2]])

@@ -64,8 +64,8 @@ class VoxelSampler:
         origin = points.min(axis=0) - 0.5 * self.size
         # Judge the grid in floating point first: a cast of too many cells to int64 would silently wrap.
         with np.errstate(over="ignore"):
-            cells_per_axis = np.ptp(points, axis=0) / self.size + 1.0
-            too_many = not np.isfinite(cells_per_axis).all() or float(np.prod(cells_per_axis + 1.0)) >= 2.0**62
+            cells_per_axis = np.ptp(points, axis=0) / self.size + 2.0  # + the half-voxel margin and the floor
+            too_many = float(np.prod(cells_per_axis)) >= 2.0**62  # inf on overflow: also too many
         if too_many:
             raise InputError(f"voxel size {self.size} is too small for a cloud of extent {np.ptp(points, axis=0)}")
         cells = np.floor((points - origin) / self.size).astype(np.int64)

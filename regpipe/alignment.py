@@ -28,6 +28,17 @@ def best_fit_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarr
     source_mean = source.mean(axis=0)
     target_mean = target.mean(axis=0)
     covariance = (source - source_mean).T @ (target - target_mean)
+    return fit_from_moments(source_mean, target_mean, covariance)
+
+
+def fit_from_moments(
+    source_mean: np.ndarray, target_mean: np.ndarray, covariance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same fit from the pairs' means and their cross-covariance ``sum (s_i - s_mean)(t_i - t_mean)^T``.
+
+    (Any positive multiple of the covariance gives the same answer.)  Lets a
+    registrar that accumulates these sums in one pass skip building the pairs.
+    """
     u, s, vt = np.linalg.svd(covariance)
     if not np.isfinite(s).all() or s[0] <= 0.0:
         raise DegenerateCorrespondences("all correspondences coincide")

@@ -16,9 +16,10 @@ from regpipe import datasets
 from regpipe.cloud import PointCloud
 from regpipe.errors import RegpipeError, one_line
 from regpipe.io import read_cloud, write_cloud
-from regpipe.pipeline import Pipeline, RunReport
+from regpipe.pipeline import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER, Pipeline, RunReport
 from regpipe.registry import default_registry
 from regpipe.transform import RigidTransform
+from regpipe.warmup import warm_up
 
 DATASET_PREFIX = "dataset:"
 
@@ -45,6 +46,20 @@ def _count(minimum: int):
         return value
 
     return parse
+
+
+def _time_limit(text: str) -> float:
+    """argparse type: seconds per task, checked as bench.time_limit_s is."""
+    from regpipe.bench.config import _time_limit as problem_of  # one rule for the config key and the flag
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    problem = problem_of(value)
+    if problem:
+        raise argparse.ArgumentTypeError(f"{problem}, got {text}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -77,6 +92,11 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=_count(1), default=None,
                        help="override bench.trials (seeds depend on the trial number, so a later, larger run "
                             "in the same folder adds trials)")
+    bench.add_argument("--time-limit", type=_time_limit, default=None, metavar="S",
+                       help="override bench.time_limit_s (seconds per task) for this run")
+    bench.add_argument("--retry-failed", action="store_true",
+                       help="run again the tasks recorded as timeout or error; their old records move to "
+                            "DIR/results.retried.jsonl")
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     report = sub.add_parser("report", help="rebuild summary.csv, plots and report.html from DIR/results.jsonl")
@@ -85,10 +105,10 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="register SOURCE onto TARGET with one pipeline")
     run.add_argument("source", help="cloud file or dataset:NAME")
     run.add_argument("target", help="cloud file or dataset:NAME")
-    run.add_argument("--sampler", default="identity", help="spec for both clouds (default: identity)")
+    run.add_argument("--sampler", default=DEFAULT_SAMPLER, help=f"spec for both clouds (default: {DEFAULT_SAMPLER})")
     run.add_argument("--target-sampler", default=None, help="spec for the target (default: --sampler)")
-    run.add_argument("--index", default="kdtree", help="neighbour index spec (default: kdtree)")
-    run.add_argument("--registrar", default="icp", help="registrar spec (default: icp)")
+    run.add_argument("--index", default=DEFAULT_INDEX, help=f"neighbour index spec (default: {DEFAULT_INDEX})")
+    run.add_argument("--registrar", default=DEFAULT_REGISTRAR, help=f"registrar spec (default: {DEFAULT_REGISTRAR})")
     run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
     run.add_argument("--output", type=Path, help="write the aligned source cloud to this file (format by suffix, as --output of sample)")
@@ -212,15 +232,18 @@ def cmd_sample(args) -> int:
 
     sampler = default_registry().create("sampler", args.sampler, where="--sampler")
     cloud = _load(args.input)
+    warmup_s = warm_up(sampler)  # compiling is not sampling: timed apart
     start = time.perf_counter()
     out = sampler.sample(cloud, np.random.default_rng(args.seed))
     elapsed = time.perf_counter() - start
     write_cloud(args.output, out)
-    summary = {"input_points": len(cloud), "output_points": len(out), "elapsed_s": elapsed, "output": str(args.output)}
+    summary = {"input_points": len(cloud), "output_points": len(out), "elapsed_s": elapsed, "warmup_s": warmup_s,
+               "output": str(args.output)}
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{len(cloud)} -> {len(out)} points in {elapsed:.3f} s, written to {args.output}")
+        warm = f" (after {warmup_s:.2f} s of warm-up)" if warmup_s >= 0.01 else ""
+        print(f"{len(cloud)} -> {len(out)} points in {elapsed:.3f} s{warm}, written to {args.output}")
     return 0
 
 
@@ -253,6 +276,8 @@ def cmd_bench(args) -> int:
     config = load_config(args.config)
     if args.trials is not None:
         config = attrs.evolve(config, trials=args.trials)
+    if args.time_limit is not None:
+        config = attrs.evolve(config, time_limit_s=args.time_limit)
     check_components(config)
     if args.scheduler is not None and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
@@ -260,13 +285,15 @@ def cmd_bench(args) -> int:
         executor = DaskExecutor(args.scheduler, args.workers, config.time_limit_s)
     else:
         executor = LocalExecutor(args.workers, config.time_limit_s)
-    counts = run_bench(config, args.out, executor, progress=not args.no_progress)
+    counts = run_bench(config, args.out, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
     rows = build_report(args.out)
     console = _console()
     console.print(table(rows))
+    retried = f"{counts['retried']} retried, " if args.retry_failed else ""
     console.print(
-        f"{counts['ok']} ok, {counts['timeout']} timeouts, {counts['error']} errors, {counts['skipped']} already done; "
-        f"results in {args.out}/results.jsonl, summary.csv, report.html"
+        f"{counts['ok']} ok, {counts['timeout']} timeouts, {counts['error']} errors, {retried}"
+        f"{counts['skipped']} already done; "
+        f"results in {args.out}/results.jsonl, summary.csv, report.html, runs.jsonl"
     )
     return 0
 
@@ -298,7 +325,9 @@ def _print_run(report: RunReport) -> None:
              if math.isfinite(e.translation_rel) else f"{e.translation:.3g} (the target diagonal is 0)"],
         ]
     rows += [["time: sample / index / register / total [s]",
-              f"{t.sample_s:.3f} / {t.index_build_s:.3f} / {t.register_s:.3f} / {t.total_s:.3f}"]]
+              f"{t.sample_s:.3f} / {t.index_build_s:.3f} / {t.register_s:.3f} / {t.total_s:.3f}"],
+             ["warm-up before timing [s]", f"{t.warmup_s:.3f}" + (" (compiled; cached for later runs)"
+                                                                 if t.warmup_s >= 1.0 else "")]]
     console = _console()
     console.print(_table("regpipe run", ["", "value"], rows))
     if r.notes:

@@ -33,7 +33,7 @@ def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
     data = json.loads(done.stdout)
     assert {"transform", "converged", "iterations", "stop_reason", "fitness", "inlier_rmse", "rotation_error_deg",
             "translation_error", "translation_error_rel", "timings", "history"} <= set(data)
-    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s"}
+    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s", "warmup_s"}
     assert data["rotation_error_deg"] < 1e-4
     assert data["converged"] is True
     np.testing.assert_allclose(np.array(data["transform"]), truth.matrix, atol=1e-9)

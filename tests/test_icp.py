@@ -140,29 +140,32 @@ def test_pipeline_scores_against_ground_truth(bunny):
     assert t.total_s >= t.register_s >= 0 and t.total_s >= t.sample_s + t.index_build_s
 
 
-class SlowIndex:
-    """A kd-tree whose every query takes at least ``delay`` seconds."""
+class StallingIndex:
+    """A kd-tree whose query number ``stall_at`` (0 = the first) sleeps ``delay`` seconds first."""
 
-    def __init__(self, points, delay):
+    def __init__(self, points, stall_at, delay):
         self.inner = regpipe.create("index", "kdtree").build(points)
-        self.delay = delay
+        self.stall_at, self.delay, self.queries = stall_at, delay, 0
 
     def query(self, points, max_distance=None):
         import time
 
-        time.sleep(self.delay)
+        if self.queries == self.stall_at:
+            time.sleep(self.delay)
+        self.queries += 1
         return self.inner.query(points, max_distance)
 
 
 def test_time_budget_stops_after_the_iteration_that_passes_it(bunny):
+    # Queries 0 and 1 take milliseconds, query 2 (iteration 2) sleeps past the budget: the stop comes
+    # right after it, however loaded the machine (unless two small queries take over a second).
     source = bunny.select(np.arange(0, len(bunny), 10))
     target = source.transformed(moved(20.0, 0.05, bunny.diagonal))
-    icp = regpipe.create("registrar", "icp(max_iterations=100, max_time_s=0.25)")
-    result = icp.register(source, target, RigidTransform.identity(), SlowIndex(target.points, 0.1))
+    icp = regpipe.create("registrar", "icp(max_iterations=100, max_time_s=1.0)")
+    result = icp.register(source, target, RigidTransform.identity(), StallingIndex(target.points, 2, 1.2))
     assert result.stop_reason == "time-budget" and not result.converged
-    assert result.history[-1].elapsed_s >= 0.25 > result.history[-2].elapsed_s
-    # measured at iteration 0 plus one per iteration: about 3 iterations in 0.25 s at 0.1 s each
-    assert 2 <= result.iterations <= 3
+    assert result.iterations == 2
+    assert result.history[-1].elapsed_s >= 1.0 > result.history[-2].elapsed_s
 
 
 def test_time_budget_must_be_positive():

@@ -35,6 +35,7 @@ from typing import Any
 import attrs
 
 from regpipe.errors import SpecError
+from regpipe.pipeline import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER
 from regpipe.spec import ComponentSpec, parse_spec
 
 if sys.version_info >= (3, 11):
@@ -264,8 +265,8 @@ def _pipelines(raw: Any) -> list[PipelineSpec]:
             return None if value is None else parse_spec(value, where=f"{where}.{key}")
 
         pipelines.append(PipelineSpec(
-            name, spec("sampler", "identity"), spec("target_sampler", None), spec("index", "kdtree"),
-            spec("registrar", "icp"),
+            name, spec("sampler", DEFAULT_SAMPLER), spec("target_sampler", None), spec("index", DEFAULT_INDEX),
+            spec("registrar", DEFAULT_REGISTRAR),
         ))
         table.finish()
     return pipelines

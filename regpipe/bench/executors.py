@@ -16,22 +16,33 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from multiprocessing.connection import wait
 
-from regpipe.bench.task import failed_record, run_task
+from regpipe.bench.task import failed_record, run_task, warm_up
 from regpipe.errors import SpecError, one_line
 
 OnResult = Callable[[dict], None]
 
 
-READY = b"ready"
+#: How long a worker may take to start: imports, then compiling every pipeline of the sweep on a cold cache.
+START_TIMEOUT_S = 1800.0
 
 
-def _worker(conn) -> None:
-    # Say when imports are done (so start-up does not count against a task's limit), then:
-    # each task's JSON in, its record's JSON out, until the parent closes the pipe.
+def pipelines_of(payloads: Iterable[dict]) -> list[dict]:
+    """The distinct pipelines of these tasks, as payloads that :func:`warm_up` takes."""
+    seen: dict[str, dict] = {}
+    for data in payloads:
+        seen.setdefault(json.dumps(data["pipeline"], sort_keys=True), {"pipeline": data["pipeline"]})
+    return list(seen.values())
+
+
+def _worker(conn, warm: str) -> None:
+    # Start-up first: imports, then every pipeline of the sweep warmed up (compiled), so neither counts
+    # against a task's limit and a task killed for its limit leaves the compiled cache for the next.
+    # Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
     from regpipe.registry import default_registry
 
-    default_registry()  # plugin imports are start-up, not task time
-    conn.send_bytes(READY)
+    default_registry()
+    seconds = sum(warm_up(data) for data in json.loads(warm))
+    conn.send_bytes(json.dumps({"warmup_s": seconds}).encode("utf-8"))
     while True:
         try:
             message = conn.recv_bytes()
@@ -44,20 +55,25 @@ def _worker(conn) -> None:
 class _Slot:
     """One worker process and the task it is running."""
 
-    def __init__(self, context):
+    def __init__(self, context, warm: str):
         parent, child = context.Pipe()
-        self.process = context.Process(target=_worker, args=(child,), daemon=True)
+        self.process = context.Process(target=_worker, args=(child, warm), daemon=True)
         self.process.start()
         child.close()
         self.conn = parent
         self.payload: dict | None = None
         self.started = 0.0
         self.ready = False
+        self.warmup_s = 0.0
 
-    def wait_ready(self, timeout: float = 120.0) -> None:
+    def wait_ready(self, timeout: float = START_TIMEOUT_S) -> None:
         if not self.ready:
-            if not self.conn.poll(timeout) or self.conn.recv_bytes() != READY:
-                raise RuntimeError(f"a bench worker did not start within {timeout:g} s")
+            try:
+                if not self.conn.poll(timeout):
+                    raise RuntimeError(f"a bench worker did not start within {timeout:g} s")
+                self.warmup_s = json.loads(self.conn.recv_bytes())["warmup_s"]
+            except (EOFError, OSError):
+                raise RuntimeError(f"a bench worker died while starting (exit code {self.process.exitcode})") from None
             self.ready = True
 
     def give(self, payload: dict) -> None:
@@ -74,7 +90,11 @@ class _Slot:
 
 
 class LocalExecutor:
-    """``workers`` processes; a task past ``time_limit_s`` is killed with its worker and recorded as a timeout."""
+    """``workers`` processes; a task past ``time_limit_s`` is killed with its worker and recorded as a timeout.
+
+    Each worker warms every pipeline of the sweep up before its first task;
+    ``warmup_s`` adds up the seconds that took, over all workers started.
+    """
 
     name = "local"
 
@@ -83,13 +103,15 @@ class LocalExecutor:
             raise SpecError(f"--workers must be >= 1, got {workers}")
         self.workers = workers or max(1, (os.cpu_count() or 1))
         self.time_limit_s = time_limit_s
+        self.warmup_s = 0.0
 
     def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
         pending = deque(payloads)
         if not pending:
             return
         context = multiprocessing.get_context("spawn")  # no fork: worker threads of numpy/numba stay sane
-        slots = [_Slot(context) for _ in range(min(self.workers, len(pending)))]
+        warm = json.dumps(pipelines_of(pending))
+        slots = [_Slot(context, warm) for _ in range(min(self.workers, len(pending)))]
         try:
             while True:
                 for slot in slots:
@@ -112,7 +134,7 @@ class LocalExecutor:
                             record = failed_record(slot.payload, "error", f"worker process died (exit code {code})",
                                                    time.perf_counter() - slot.started)
                             slot.stop()
-                            slots[i] = slot = _replace(context, slot, record, on_result)
+                            slots[i] = slot = self._replace(context, slot, record, on_result, warm, bool(pending))
                             continue
                         slot.payload = None
                         on_result(record)
@@ -121,29 +143,36 @@ class LocalExecutor:
                                                time.perf_counter() - slot.started)
                         slot.process.kill()
                         slot.stop()
-                        slots[i] = _replace(context, slot, record, on_result)
+                        slots[i] = self._replace(context, slot, record, on_result, warm, bool(pending))
         finally:
             for slot in slots:
+                self.warmup_s += slot.warmup_s
                 slot.stop()
 
-
-def _replace(context, slot: _Slot, record: dict, on_result: OnResult) -> _Slot:
-    on_result(record)
-    return _Slot(context)
+    def _replace(self, context, slot: _Slot, record: dict, on_result: OnResult, warm: str, more: bool) -> _Slot:
+        """Record the lost task; a new worker only while tasks wait (else an idle slot, already stopped)."""
+        self.warmup_s += slot.warmup_s
+        slot.warmup_s, slot.payload = 0.0, None
+        on_result(record)
+        return _Slot(context, warm) if more else slot
 
 
 def _run_json(message: str, time_limit_s: float) -> str:
-    """Dask task body: run in a thread so the limit holds; a late task is abandoned, not awaited."""
+    """Dask task body: warm up, then run in a thread so the limit holds; a late task is abandoned, not awaited.
+
+    The warm-up (compiling on a fresh worker) is outside the limit and goes into the record's timings.
+    """
     data = json.loads(message)
+    warmup_s = warm_up(data)
     box: list[dict] = []
     thread = threading.Thread(target=lambda: box.append(run_task(data)), daemon=True)
     start = time.perf_counter()
     thread.start()
     thread.join(time_limit_s)
-    if not box:
-        return json.dumps(failed_record(data, "timeout", f"over the time limit of {time_limit_s:g} s",
-                                        time.perf_counter() - start))
-    return json.dumps(box[0])
+    record = box[0] if box else failed_record(data, "timeout", f"over the time limit of {time_limit_s:g} s",
+                                              time.perf_counter() - start)
+    record["timings"]["warmup_s"] = warmup_s + (record["timings"].get("warmup_s") or 0.0)
+    return json.dumps(record)
 
 
 def _check_address(address: str) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from regpipe.bench import plots, results
 from regpipe.bench.config import load_config
-from regpipe.bench.summary import COLUMNS, summarise, write_csv
+from regpipe.bench.summary import COLUMNS, RUN_COLUMNS, run_rows, summarise, write_csv
 from regpipe.errors import InputError
 
 DEFAULT_THRESHOLDS = (1.0, 0.01)
@@ -34,7 +34,9 @@ def build_report(out: Path) -> list[dict]:
     write_csv(rows, out / "summary.csv")
     images = [plots.convergence(records, problem, out, thresholds) for problem in sorted({r["problem"] for r in records})]
     images += [p for p in (plots.success_by_angle(records, out), plots.stage_times(rows, out)) if p is not None]
-    (out / "report.html").write_text(_page(rows, images, config_text, len(records)), encoding="utf-8")
+    runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
+    page = _page(rows, images, config_text, len(records), _runs_section(runs))
+    (out / "report.html").write_text(page, encoding="utf-8")
     return rows
 
 
@@ -46,7 +48,21 @@ def _cell(value) -> str:
     return html.escape(str(value))
 
 
-def _page(rows: list[dict], images: list[Path], config_text: str, count: int) -> str:
+def _runs_section(runs: results.Runs) -> str:
+    """Where and how each `regpipe bench` invocation ran: one row per line of runs.jsonl."""
+    if not runs.runs and not runs.skipped:
+        return ""
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in RUN_COLUMNS)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{'<br>'.join(html.escape(line) for line in row[c])}</td>" for c in RUN_COLUMNS) + "</tr>"
+        for row in run_rows(runs.runs)
+    )
+    notes = "".join(f"<li>{html.escape(note)}, skipped</li>" for note in runs.skipped)
+    notes = f"<p>Lines of {results.RUNS} that are not runs:</p><ul>{notes}</ul>" if notes else ""
+    return f'<h2>Runs</h2><table class="runs"><tr>{head}</tr>{body}</table>{notes}'
+
+
+def _page(rows: list[dict], images: list[Path], config_text: str, count: int, runs: str = "") -> str:
     head = "".join(f"<th>{html.escape(c)}</th>" for c in COLUMNS)
     body = "".join("<tr>" + "".join(f"<td>{_cell(r[c])}</td>" for c in COLUMNS) + "</tr>" for r in rows)
     figures = "".join(
@@ -62,6 +78,7 @@ body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
 table {{ border-collapse: collapse; font-size: 0.85em; }}
 th, td {{ border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: right; }}
 th {{ background: #f0f0f0; }} td:nth-child(-n+2) {{ text-align: left; }}
+table.runs td {{ text-align: left; vertical-align: top; }}
 img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} pre {{ background: #f7f7f7; padding: 1em; }}
 </style></head><body>
 <h1>regpipe bench report</h1>
@@ -69,6 +86,7 @@ img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} pre {{ background: #f7f
 time to accuracy is the registration time at which an iteration first met the success thresholds.</p>
 <h2>Summary</h2><table><tr>{head}</tr>{body}</table>
 <h2>Figures</h2>{figures}
+{runs}
 {config}
 </body></html>
 """

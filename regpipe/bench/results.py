@@ -2,19 +2,35 @@
 
 A line is written with a single ``write`` of the complete text and newline, so
 a killed run leaves at most one unterminated tail, which the next run cuts off
-before appending.
+before appending.  ``--retry-failed`` moves the records it replaces into
+results.retried.jsonl; runs.jsonl holds one line per ``regpipe bench`` invocation.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 import sys
+import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+
+import attrs
 
 from regpipe.errors import InputError
 
 RESULTS = "results.jsonl"
+RETRIED = "results.retried.jsonl"  # records replaced by --retry-failed, kept verbatim
+RUNS = "runs.jsonl"
+FAILED = ("timeout", "error")
+COUNTS = ("ok", "error", "timeout", "skipped", "retried")  # what one invocation did, in runs.jsonl
+
+Key = tuple[str, str, int]
+
+
+def key(record: dict) -> Key:
+    return (record["problem"], record["pipeline"], record["trial"])
 
 
 def repair(path: Path) -> None:
@@ -29,27 +45,44 @@ def repair(path: Path) -> None:
 
 
 def read(path: Path) -> list[dict]:
-    """Every finished record; a line that is not one is an InputError naming ``path:line`` (the user must look)."""
+    """One record per task; a line that is not one is an InputError naming ``path:line`` (the user must look).
+
+    A task recorded twice (a folder from before --retry-failed, or edited by hand) counts once:
+    its last line wins, as it is the latest run of that task.
+    """
+    latest: dict[Key, dict] = {}
+    for _, record in _entries(path):
+        latest[key(record)] = record
+    return list(latest.values())
+
+
+def _entries(path: Path) -> Iterator[tuple[bytes, dict]]:
+    """(line as written, record) for every finished line of ``path``."""
     if not path.exists():
-        return []
-    records = []
+        return
     with open(path, "rb") as stream:  # bytes: an undecodable line is reported with its number
         for number, raw in enumerate(stream, 1):
             if not raw.endswith(b"\n"):
                 break  # an unterminated tail: not a finished task
-            try:
-                record = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
-            except UnicodeDecodeError as exc:
-                raise InputError(f"{path}:{number}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-            except ValueError as exc:  # JSONDecodeError, or NaN / Infinity
-                raise InputError(f"{path}:{number}: not a JSON record ({exc})") from None
-            except RecursionError:
-                raise InputError(f"{path}:{number}: not a JSON record (nested too deeply)") from None
-            problem = _record_problem(record)
+            record, problem = _parse(raw)
+            if problem is None:
+                problem = _record_problem(record)
+                problem = problem and f"not a task record ({problem})"
             if problem:
-                raise InputError(f"{path}:{number}: not a task record ({problem})")
-            records.append(record)
-    return records
+                raise InputError(f"{path}:{number}: {problem}")
+            yield raw, record
+
+
+def _parse(raw: bytes) -> tuple[object, str | None]:
+    """The JSON value of one line, or what is wrong with it."""
+    try:
+        return json.loads(raw.decode("utf-8"), parse_constant=_no_constant), None
+    except UnicodeDecodeError as exc:
+        return None, f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+    except ValueError as exc:  # JSONDecodeError, or NaN / Infinity
+        return None, f"not a JSON record ({exc})"
+    except RecursionError:
+        return None, "not a JSON record (nested too deeply)"
 
 
 def _no_constant(name: str):
@@ -145,3 +178,90 @@ class Appender:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# --retry-failed ----------------------------------------------------------------
+def set_aside(path: Path, keys: Iterable[Key]) -> int:
+    """Move every line of ``keys``, and every line a later one of its task supersedes, from ``path`` to RETRIED.
+
+    The archive is written (atomically) before the live file is: a crash in between leaves
+    those lines in both files, never in neither, and the next try archives each line once.
+    Returns the number of lines moved.
+    """
+    keys = set(keys)
+    entries = [(raw, key(record)) for raw, record in _entries(path)]
+    last = {k: i for i, (_, k) in enumerate(entries)}
+    keep = [raw for i, (raw, k) in enumerate(entries) if k not in keys and last[k] == i]
+    move = [raw for i, (raw, k) in enumerate(entries) if k in keys or last[k] != i]
+    if move:
+        mode = stat.S_IMODE(path.stat().st_mode)
+        archive = path.with_name(RETRIED)
+        old = archive.read_bytes() if archive.exists() else b""
+        if old and not old.endswith(b"\n"):
+            old += b"\n"
+        seen = set(old.splitlines(keepends=True))
+        write_atomically(archive, old + b"".join(raw for raw in move if raw not in seen), mode)
+        write_atomically(path, b"".join(keep), mode)
+    return len(move)
+
+
+def write_atomically(path: Path, data: bytes, mode: int = 0o644) -> None:
+    """Replace ``path`` by ``data`` so that a crash leaves the old file or the new one, whole."""
+    fd, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # same folder: same disk
+    try:
+        with os.fdopen(fd, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.chmod(temp, mode)  # mkstemp makes it 0600
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make a rename durable (POSIX); where folders cannot be opened (Windows) there is nothing to do."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# runs.jsonl ------------------------------------------------------------------------
+@attrs.frozen
+class Runs:
+    """The readable lines of runs.jsonl, and a note for each line skipped."""
+
+    runs: tuple[dict, ...]
+    skipped: tuple[str, ...]
+
+
+def add_run(path: Path, run: dict) -> None:
+    """Append one invocation's line, durably (a torn tail of a killed writer is cut first)."""
+    with Appender(path) as appender:
+        appender.add(run)
+
+
+def read_runs(path: Path) -> Runs:
+    """Every line of runs.jsonl that is a JSON object; the others are skipped with a note (it only informs)."""
+    if not path.exists():
+        return Runs((), ())
+    runs, skipped = [], []
+    with open(path, "rb") as stream:
+        for number, raw in enumerate(stream, 1):
+            run, problem = _parse(raw) if raw.endswith(b"\n") else (None, "unterminated (a write cut short)")
+            if problem is None and not isinstance(run, dict):
+                problem = f"expected an object, got {_show(run)}"
+            if problem:
+                skipped.append(f"{path.name}:{number}: {problem}")
+            else:
+                runs.append(run)
+    return Runs(tuple(runs), tuple(skipped))

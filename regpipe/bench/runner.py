@@ -1,18 +1,31 @@
-"""Run a sweep into a folder: skip what is done, append what finishes, then summarise."""
+"""Run a sweep into a folder: skip what is done, append what finishes, log the invocation, then summarise."""
 
 from __future__ import annotations
 
 import shutil
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime, timezone
 from pathlib import Path
 
-from regpipe.bench import results
+import attrs
+
+from regpipe.bench import environment, results
 from regpipe.bench.config import BenchConfig
+from regpipe.bench.environment import Environment
 from regpipe.bench.task import payload, tasks_of
+from regpipe.errors import one_line
 from regpipe.result import json_safe
 
 
-def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True) -> dict:
-    """Run every unfinished task of ``config`` into ``out``; returns counts of what happened."""
+def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True, retry_failed: bool = False) -> dict:
+    """Run every unfinished task of ``config`` into ``out``; returns counts of what happened (results.COUNTS).
+
+    With ``retry_failed``, tasks recorded as timeout or error are run again: their old records move
+    to results.retried.jsonl first, so the live file keeps one record per task. Once tasks may start,
+    the invocation is logged to runs.jsonl however it ends.
+    """
     tasks = tasks_of(config)  # first: a sweep too big to list is refused before the folder is touched
     out.mkdir(parents=True, exist_ok=True)
     copy = out / "config.toml"
@@ -20,19 +33,98 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
         shutil.copyfile(config.source, copy)  # the report names the config it came from
     path = out / results.RESULTS
     results.repair(path)
-    done = {(r["problem"], r["pipeline"], r["trial"]) for r in results.read(path)}
-    todo = [t for t in tasks if t.key not in done]
-    counts = {"skipped": len(done), "ok": 0, "error": 0, "timeout": 0}
+    done = {results.key(r): r["status"] for r in results.read(path)}
+    retry = {t.key for t in tasks if done.get(t.key) in results.FAILED} if retry_failed else set()
+    todo = [t for t in tasks if t.key not in done or t.key in retry]
+    counts = dict.fromkeys(results.COUNTS, 0) | {"skipped": len(done) - len(retry), "retried": len(retry)}
+    clock = _Clock()
+    warmup = [0.0]  # seconds of warm-up inside this invocation's records
 
-    with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
-        def on_result(record: dict) -> None:
-            record = json_safe(record)  # whatever the executor: a NaN must not cost the record
-            appender.add(record)
-            counts[record["status"]] = counts.get(record["status"], 0) + 1
-            bar.advance(record)
+    def on_result(record: dict) -> None:
+        record = json_safe(record)  # whatever the executor: a NaN must not cost the record
+        appender.add(record)
+        counts[record["status"]] = counts.get(record["status"], 0) + 1
+        warmup[0] += (record.get("timings") or {}).get("warmup_s") or 0.0  # absent before warm-up was timed
+        bar.advance(record)
 
-        executor.map((payload(config, t) for t in todo), on_result)
+    outcome = "finished"
+    try:
+        if retry_failed:  # also when nothing failed: duplicates of an older folder are set aside too
+            results.set_aside(path, retry)
+        with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
+            executor.map((payload(config, t) for t in todo), on_result)
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        raise
+    except BaseException as exc:
+        outcome = f"error: {one_line(exc, with_type=True)}"
+        raise
+    finally:
+        _log_run(out / results.RUNS, lambda: RunLog.of(clock, outcome, config, executor, counts, warmup[0],
+                                                        retry_failed), failing=outcome != "finished")
     return counts
+
+
+@attrs.frozen
+class Warmup:
+    """Compile / warm-up seconds: the executor's workers at start-up, and the tasks' own (timings.warmup_s)."""
+
+    workers_s: float
+    tasks_s: float
+    total_s: float
+
+
+@attrs.frozen
+class RunLog:
+    """One line of runs.jsonl: one ``regpipe bench`` invocation, what it ran on and what came of it."""
+
+    started: str  # ISO 8601, UTC
+    ended: str
+    wall_s: float
+    outcome: str  # finished, interrupted, or error: ...
+    command: tuple[str, ...]
+    executor: str
+    workers: int | None
+    time_limit_s: float
+    retry_failed: bool
+    counts: dict[str, int]
+    warmup: Warmup
+    environment: Environment
+
+    @classmethod
+    def of(cls, clock: _Clock, outcome: str, config: BenchConfig, executor, counts: dict, tasks_warmup_s: float,
+           retry_failed: bool) -> RunLog:
+        workers_warmup_s = float(getattr(executor, "warmup_s", 0.0) or 0.0)  # executors that predate it have none
+        return cls(
+            started=clock.started, ended=_now(), wall_s=time.perf_counter() - clock.start, outcome=outcome,
+            command=tuple(sys.argv), executor=getattr(executor, "name", type(executor).__name__),
+            workers=getattr(executor, "workers", None),
+            time_limit_s=getattr(executor, "time_limit_s", config.time_limit_s), retry_failed=retry_failed,
+            counts={name: counts.get(name, 0) for name in results.COUNTS},
+            warmup=Warmup(workers_warmup_s, tasks_warmup_s, workers_warmup_s + tasks_warmup_s),
+            environment=environment.gather(),
+        )
+
+    def to_dict(self) -> dict:
+        return json_safe(attrs.asdict(self))
+
+
+class _Clock:
+    def __init__(self):
+        self.started, self.start = _now(), time.perf_counter()
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _log_run(path: Path, make: Callable[[], RunLog], *, failing: bool) -> None:
+    try:
+        results.add_run(path, make().to_dict())
+    except Exception:
+        if not failing:
+            raise
+        # the error that ended the sweep is the one to report, not a log line that could not be written
 
 
 class _Progress:

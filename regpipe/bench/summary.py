@@ -1,4 +1,4 @@
-"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table."""
+"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table; runs.jsonl as rows."""
 
 from __future__ import annotations
 
@@ -7,6 +7,9 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from regpipe.bench.environment import CORE_LIBRARIES
+from regpipe.bench.results import COUNTS
 
 COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
@@ -91,3 +94,71 @@ def table(rows: list[dict]):
             f"{r['timeouts']}/{r['errors']}",
         )
     return t
+
+
+# runs.jsonl: one row per invocation ------------------------------------------------
+RUN_COLUMNS = [
+    "started (UTC)", "wall s", "outcome", "executor / workers", "time limit s", "CPU", "cores", "Python",
+    " / ".join(CORE_LIBRARIES), "regpipe and plugins (wrapped libraries)", "warm-up s (workers + tasks)",
+    " / ".join(COUNTS),
+]
+
+
+def run_rows(runs) -> list[dict[str, list[str]]]:
+    """Each run's environment as text, one list of lines per RUN_COLUMNS cell; a missing or odd value shows as -.
+
+    runs.jsonl is read tolerantly, so nothing here assumes a key is present or of its type.
+    """
+    return [dict(zip(RUN_COLUMNS, _run_cells(run))) for run in runs]
+
+
+def _run_cells(run: dict) -> list[list[str]]:
+    env = _at(run, "environment")
+    libraries = _at(env, "libraries")
+    counts = _at(run, "counts")
+    return [
+        [_text(_at(run, "started"))],
+        [_seconds(_at(run, "wall_s"), 1)],
+        [_text(_at(run, "outcome"))],
+        [f"{_text(_at(run, 'executor'))} / {_text(_at(run, 'workers'))}"],
+        [_fmt(_real(_at(run, "time_limit_s")), 4)],
+        [_text(_at(env, "cpu"))],
+        [_text(_at(env, "logical_cores"))],
+        [_text(_at(env, "python"))],
+        [" / ".join(_text(_at(libraries, name)) for name in CORE_LIBRARIES)],
+        [f"regpipe {_text(_at(env, 'regpipe'))}", *_plugin_lines(_at(env, "plugins"))],
+        [_warmup_text(_at(run, "warmup"))],
+        [" / ".join(_text(_at(counts, name)) for name in COUNTS)],
+    ]
+
+
+def _at(data, key: str):
+    return data.get(key) if isinstance(data, dict) else None
+
+
+def _real(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _text(value) -> str:
+    return "-" if value is None or isinstance(value, (dict, list)) else str(value)
+
+
+def _plugin_lines(plugins) -> list[str]:
+    lines = []
+    for plugin in plugins if isinstance(plugins, list) else []:
+        wrapped = _at(plugin, "libraries")
+        wrapped = ", ".join(f"{k} {_text(v)}" for k, v in wrapped.items()) if isinstance(wrapped, dict) else ""
+        line = f"{_text(_at(plugin, 'distribution'))} {_text(_at(plugin, 'version'))}"
+        lines.append(f"{line} ({wrapped})" if wrapped else line)
+    return lines
+
+
+def _seconds(value, decimals: int) -> str:
+    value = _real(value)
+    return "-" if value is None else f"{value:.{decimals}f}"
+
+
+def _warmup_text(warmup) -> str:
+    total, workers, tasks = (_seconds(_at(warmup, key), 2) for key in ("total_s", "workers_s", "tasks_s"))
+    return f"{total} ({workers} + {tasks})"

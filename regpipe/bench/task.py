@@ -102,15 +102,33 @@ def run_task(data: dict[str, Any]) -> dict[str, Any]:
     return json_safe(record)  # an error relative to a zero diagonal is inf: null in JSON
 
 
-def _run(data: dict[str, Any]) -> dict[str, Any]:
-    problem = make_problem(_problem_from(data["problem"]), np.random.default_rng(data["problem_seed"]))
+def _pipeline(data: dict[str, Any]) -> Pipeline:
     spec = data["pipeline"]
-    pipeline = Pipeline(
+    return Pipeline(
         parse_spec(spec["sampler"]),
         None if spec["target_sampler"] is None else parse_spec(spec["target_sampler"]),
         parse_spec(spec["index"]),
         parse_spec(spec["registrar"]),
     )
+
+
+def warm_up(data: dict[str, Any]) -> float:
+    """Warm the task's pipeline up (compile its kernels) outside any time limit; the seconds spent.
+
+    A pipeline that cannot be built or warmed up is left alone here: its task
+    then fails and records why.
+    """
+    start = time.perf_counter()
+    try:
+        _pipeline(data).warm_up()
+    except Exception:  # noqa: BLE001 - reported by the task itself
+        pass
+    return time.perf_counter() - start
+
+
+def _run(data: dict[str, Any]) -> dict[str, Any]:
+    problem = make_problem(_problem_from(data["problem"]), np.random.default_rng(data["problem_seed"]))
+    pipeline = _pipeline(data)
     report = pipeline.run(problem.source, problem.target, initial=problem.initial, ground_truth=problem.truth,
                           seed=data["seed"])
     rotation_limit, translation_limit = data["thresholds"]

@@ -19,6 +19,7 @@ from numba import njit, prange
 
 from regpipe.builtins._validators import positive
 from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.warmup import exercise_index
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
 QUERY_BLOCK = 64
@@ -144,3 +145,7 @@ class BruteForceIndex(Unbuilt):
             _tile_minima(queries_t, *self._columns, n_splits, best, best_tile)
             _resolve(chunk, self._targets, best, best_tile, distances[start:], indices[start:])
         return mark_misses(distances, indices, bound)
+
+    def warm_up(self) -> None:
+        """Compile the build and query kernels (see regpipe.warmup)."""
+        exercise_index(attrs.evolve(self))

@@ -27,7 +27,10 @@ class State:
 
 @attrs.frozen
 class RelativeChange:
-    """Stop when rmse and fitness both change by less than a fraction of their previous values."""
+    """Stop when rmse and fitness both change by less than a fraction of their previous values.
+
+    Strictly less: tolerances of 0 turn the rule off, as in Open3D's criteria.
+    """
 
     relative_rmse: float
     relative_fitness: float
@@ -35,19 +38,19 @@ class RelativeChange:
     def __call__(self, previous: State, current: State) -> str | None:
         d_rmse = abs(previous.rmse - current.rmse)
         d_fit = abs(previous.fitness - current.fitness)
-        if d_rmse <= self.relative_rmse * previous.rmse and d_fit <= self.relative_fitness * previous.fitness:
+        if d_rmse < self.relative_rmse * previous.rmse and d_fit < self.relative_fitness * previous.fitness:
             return "relative-change"
         return None
 
 
 @attrs.frozen
 class SmallMotion:
-    """Stop when the last update moved the source points by less than ``threshold`` (RMS)."""
+    """Stop when the last update moved the source points by less than ``threshold`` (RMS; 0 turns it off)."""
 
     threshold: float
 
     def __call__(self, previous: State, current: State) -> str | None:
-        return "small-motion" if current.motion <= self.threshold else None
+        return "small-motion" if current.motion < self.threshold else None
 
 
 @attrs.frozen
@@ -73,13 +76,11 @@ class TimeBudget:
         return "time-budget" if current.elapsed >= self.seconds else None
 
 
-def rms_motion(rotation: np.ndarray, translation: np.ndarray, points: np.ndarray) -> float:
-    """RMS of |R p + t - p| over the points, from their mean and covariance (no N x 3 temporaries).
+def rms_motion(rotation: np.ndarray, translation: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> float:
+    """RMS of |R p + t - p| over points p with this mean and (biased) covariance: no N x 3 temporaries.
 
     Independent of where the origin is, unlike the size of ``t`` itself.
     """
     a = rotation - np.eye(3)
-    mean = points.mean(axis=0)
-    covariance = np.cov(points, rowvar=False, bias=True) if len(points) > 1 else np.zeros((3, 3))
     squared = np.sum((a @ mean + translation) ** 2) + np.trace(a @ covariance @ a.T)
     return float(np.sqrt(max(squared, 0.0)))

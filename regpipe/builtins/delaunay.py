@@ -31,6 +31,7 @@ from regpipe.builtins._validators import non_negative
 from regpipe.component import Component
 from regpipe.errors import InputError
 from regpipe.hookspecs import hookimpl
+from regpipe.warmup import exercise_index
 
 #: Relative thickness below which Qhull's triangulation can no longer be trusted to be Delaunay.
 _THINNEST = 1e-11
@@ -275,6 +276,10 @@ class DelaunayIndex(Unbuilt):
               tri.stray, queries, start, nearest, distances)
         indices = tri.rows[nearest]
         return mark_misses(distances, indices, bound)
+
+    def warm_up(self) -> None:
+        """Compile the build and query kernels (see regpipe.warmup)."""
+        exercise_index(attrs.evolve(self))
 
 
 @hookimpl

@@ -9,7 +9,7 @@ import attrs
 import numpy as np
 from numba import njit, prange
 
-from regpipe.alignment import DegenerateCorrespondences, best_fit_transform
+from regpipe.alignment import DegenerateCorrespondences, fit_from_moments
 from regpipe.builtins._validators import at_least_one, non_negative, positive
 from regpipe.builtins.convergence import (
     CONVERGED_REASONS,
@@ -27,6 +27,7 @@ from regpipe.hookspecs import hookimpl
 from regpipe.protocols import NeighborIndex
 from regpipe.result import IterationRecord, RegistrationResult
 from regpipe.transform import RigidTransform
+from regpipe.warmup import moved as moved_points, tiny_cloud
 
 
 @njit(parallel=True, cache=True)
@@ -39,38 +40,86 @@ def _move(points, rotation, translation, out):
 
 
 @njit(parallel=True, cache=True)
-def _pairs(moved, target, indices, distances):
-    """The kept pairs (index >= 0), as two K x 3 column-major arrays, and the sum of their squared distances.
+def _pair_moments(moved, target, indices, centre):
+    """One pass over the pairs (row >= 0): everything the fit and the rmse need.
 
-    Column-major because the fit and the motion check reduce over rows, which
-    numpy does several times faster on contiguous columns.
+    Coordinates are taken about ``centre`` (a point near the clouds), so the
+    sums lose no precision far from the origin.  Returns [pairs, sum of squared
+    distances, source sum (3), target sum (3), sum of source x target (9,
+    row-major)] and how many rows lie outside [-1, len(target)), an index's
+    broken answer.  Distances are recomputed from the points, so they are
+    exact whatever the index reports.  Scalar accumulators: the compiler keeps
+    them in registers.
     """
     m = indices.shape[0]
-    chunks = min(m, 64)
-    kept = np.zeros(chunks + 1, np.int64)
-    squares = 0.0
+    n = target.shape[0]
+    chunks = max(1, min(m // 256, 64))
+    partial = np.zeros((chunks, 17))
+    bad = np.zeros(chunks, np.int64)
+    cx, cy, cz = centre[0], centre[1], centre[2]
     for c in prange(chunks):
-        for i in range(c * m // chunks, (c + 1) * m // chunks):
-            if indices[i] >= 0:
-                kept[c + 1] += 1
-                squares += distances[i] * distances[i]
-    offsets = np.cumsum(kept)
-    source_pairs = np.empty((3, offsets[-1])).T
-    target_pairs = np.empty((3, offsets[-1])).T
-    for c in prange(chunks):
-        k = offsets[c]
+        k = sq = a0 = a1 = a2 = b0 = b1 = b2 = 0.0
+        x00 = x01 = x02 = x10 = x11 = x12 = x20 = x21 = x22 = 0.0
+        broken = 0
         for i in range(c * m // chunks, (c + 1) * m // chunks):
             j = indices[i]
-            if j >= 0:
-                for d in range(3):
-                    source_pairs[k, d] = moved[i, d]
-                    target_pairs[k, d] = target[j, d]
-                k += 1
-    return source_pairs, target_pairs, squares
+            if j < 0 or j >= n:
+                if j != -1:
+                    broken += 1
+                continue
+            s0, s1, s2 = moved[i, 0] - cx, moved[i, 1] - cy, moved[i, 2] - cz
+            t0, t1, t2 = target[j, 0] - cx, target[j, 1] - cy, target[j, 2] - cz
+            d0, d1, d2 = s0 - t0, s1 - t1, s2 - t2
+            k += 1.0
+            sq += d0 * d0 + d1 * d1 + d2 * d2
+            a0 += s0
+            a1 += s1
+            a2 += s2
+            b0 += t0
+            b1 += t1
+            b2 += t2
+            x00 += s0 * t0
+            x01 += s0 * t1
+            x02 += s0 * t2
+            x10 += s1 * t0
+            x11 += s1 * t1
+            x12 += s1 * t2
+            x20 += s2 * t0
+            x21 += s2 * t1
+            x22 += s2 * t2
+        row = partial[c]
+        row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7] = k, sq, a0, a1, a2, b0, b1, b2
+        row[8], row[9], row[10], row[11], row[12] = x00, x01, x02, x10, x11
+        row[13], row[14], row[15], row[16] = x12, x20, x21, x22
+        bad[c] = broken
+    return partial.sum(axis=0), bad.sum()
 
 
-def checked_answer(index: NeighborIndex, distances, indices, queries: int, targets: int):
-    """The query's answer as (float64, int64) arrays, or a PluginError naming the index that broke its contract."""
+@attrs.frozen
+class Pairs:
+    """One iteration's correspondences, summarised by their moments (see _pair_moments)."""
+
+    count: int
+    rmse: float
+    source_mean: np.ndarray  # of the paired, moved source points
+    target_mean: np.ndarray
+    cross: np.ndarray  # sum (s - s_mean)(t - t_mean)^T / count
+
+    @classmethod
+    def from_moments(cls, moments: np.ndarray, centre: np.ndarray) -> Pairs:
+        count = int(moments[0])
+        if not count:
+            return cls(0, 0.0, centre, centre, np.zeros((3, 3)))
+        s_mean, t_mean = moments[2:5] / count, moments[5:8] / count
+        cross = moments[8:17].reshape(3, 3) / count - np.outer(s_mean, t_mean)
+        return cls(count, float(np.sqrt(moments[1] / count)), s_mean + centre, t_mean + centre, cross)
+
+
+def checked_answer(index: NeighborIndex, distances, indices, queries: int) -> np.ndarray:
+    """The query's rows as a C-contiguous int64 array, or a PluginError naming the index that broke its contract.
+
+    (Rows outside [-1, targets) are caught by _pair_moments, in its single pass.)
+    """
     name = type(index).__name__
     distances, indices = np.asarray(distances), np.asarray(indices)
     if distances.shape != (queries,) or indices.shape != (queries,):
@@ -78,9 +127,7 @@ def checked_answer(index: NeighborIndex, distances, indices, queries: int, targe
                           f"{distances.shape} and {indices.shape}")
     if not np.issubdtype(indices.dtype, np.integer) or not np.issubdtype(distances.dtype, np.floating):
         raise PluginError(f"index {name} returned dtypes {distances.dtype} and {indices.dtype}, not float and int")
-    if queries and (indices.min() < -1 or indices.max() >= targets):
-        raise PluginError(f"index {name} returned rows outside [-1, {targets})")
-    return distances.astype(np.float64, copy=False), indices.astype(np.int64, copy=False)
+    return np.ascontiguousarray(indices, dtype=np.int64)
 
 
 def takes_hint(index: NeighborIndex) -> bool:
@@ -142,47 +189,53 @@ class PointToPointICP:
             MaxIterations(self.max_iterations),
         ) + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
+        # The source's centroid and covariance, moved along with it, give the moments about a point near the
+        # clouds (precision far from the origin) and the motion of every update without a pass over the points.
+        centre = src.mean(axis=0)
+        spread = np.cov(src, rowvar=False, bias=True) if len(src) > 1 else np.zeros((3, 3))
         history: list[IterationRecord] = []
         moved = np.empty_like(src)  # one buffer for every iteration's moved source
         # Last iteration's answers start this iteration's searches, for indexes that take hints.
         hinted = takes_hint(index)
         hint = None
 
-        def measure(iteration: int, motion: float = 0.0) -> tuple[State, np.ndarray, np.ndarray]:
+        def measure(iteration: int, motion: float = 0.0) -> tuple[State, Pairs]:
             nonlocal hint
             _move(src, rotation, translation, moved)
             if hinted:
                 distances, indices = index.query(moved, self.max_correspondence_distance, hint=hint)
-                hint = indices
             else:
                 distances, indices = index.query(moved, self.max_correspondence_distance)
-            distances, indices = checked_answer(index, distances, indices, len(src), len(dst))
-            paired_src, paired_dst, squares = _pairs(moved, dst, indices, distances)
-            count = len(paired_src)
-            rmse = float(np.sqrt(squares / count)) if count else 0.0
-            fitness = count / len(src)
+            indices = hint = checked_answer(index, distances, indices, len(src))
+            at = rotation @ centre + translation
+            moments, bad = _pair_moments(moved, dst, indices, at)
+            if bad:
+                raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {len(dst)})")
+            pairs = Pairs.from_moments(moments, at)
             transform = RigidTransform.from_rotation_translation(rotation, translation)
             elapsed = time.perf_counter() - start
-            history.append(IterationRecord(iteration, elapsed, rmse, fitness, count, transform))
-            return State(iteration, rmse, fitness, motion, elapsed), paired_src, paired_dst
+            history.append(IterationRecord(iteration, elapsed, pairs.rmse, pairs.count / len(src), pairs.count, transform))
+            return State(iteration, pairs.rmse, pairs.count / len(src), motion, elapsed), pairs
 
-        state, paired_src, paired_dst = measure(0)
-        stop_reason = None
+        state, pairs = measure(0)
+        stop_reason, note = None, ""
         while stop_reason is None:
             try:
-                step_r, step_t = best_fit_transform(paired_src, paired_dst)
+                if pairs.count < 3:
+                    raise DegenerateCorrespondences(f"{pairs.count} correspondences, at least 3 are needed")
+                step_r, step_t = fit_from_moments(pairs.source_mean, pairs.target_mean, pairs.cross)
             except DegenerateCorrespondences as exc:
-                stop_reason = "too-few-correspondences" if len(paired_src) < 3 else "degenerate-correspondences"
+                stop_reason = "too-few-correspondences" if pairs.count < 3 else "degenerate-correspondences"
                 note = str(exc)
                 break
+            motion = rms_motion(step_r, step_t, rotation @ centre + translation, rotation @ spread @ rotation.T)
             rotation, translation = step_r @ rotation, step_r @ translation + step_t
             previous = state
-            state, paired_src, paired_dst = measure(previous.iteration + 1, rms_motion(step_r, step_t, paired_src))
+            state, pairs = measure(previous.iteration + 1, motion)
             for check in checks:
                 stop_reason = check(previous, state)
                 if stop_reason:
                     break
-            note = ""
         last = history[-1]
         return RegistrationResult(
             transform=last.transform,
@@ -194,6 +247,15 @@ class PointToPointICP:
             history=history,
             notes=note,
         )
+
+    def warm_up(self) -> None:
+        """Compile the loop's kernels (see regpipe.warmup), on scipy's kd-tree, which needs none."""
+        from regpipe.builtins.indexes import KDTreeIndex
+
+        cloud = tiny_cloud()
+        target = PointCloud(moved_points(cloud))
+        short = attrs.evolve(self, max_iterations=2, max_time_s=None)
+        short.register(cloud, target, RigidTransform.identity(), KDTreeIndex().build(target.points))
 
 
 @hookimpl

@@ -32,6 +32,7 @@ from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError
 from regpipe.hookspecs import hookimpl
+from regpipe.warmup import tiny_cloud, tiny_mesh
 
 GRAPH_NEIGHBOURS = 16  # sites in each site's candidate list, itself included
 REBUILD_UNSURE = 0.02  # rebuild the graph once more than this fraction of the samples needed a full search
@@ -135,6 +136,15 @@ class LloydSampler:
             return self._iterate(density, count, rng, kernels)
         finally:
             numba.set_num_threads(threads)
+
+    def warm_up(self) -> None:
+        """Compile the kernels every kind of input takes (see regpipe.warmup): a mesh, points, points with
+        normals, and too few points for the count (their footprints are splatted)."""
+        mesh, points = tiny_mesh(), tiny_cloud()
+        with_normals = PointCloud(points.points, normals=points.points / np.linalg.norm(points.points, axis=1)[:, None])
+        rng = np.random.default_rng(0)
+        for cloud, count in ((mesh, 40), (points, 40), (with_normals, 40), (points, len(points) - 20)):
+            attrs.evolve(self, n=count, ratio=None, iterations=3).sample(cloud, rng)
 
     def _iterate(self, density, count, rng, kernels) -> tuple[PointCloud, LloydReport]:
         spacing = math.sqrt(density.area / count)

@@ -26,6 +26,7 @@ from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distan
 from regpipe.builtins._validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
+from regpipe.warmup import exercise_index
 
 
 @njit(cache=True)
@@ -322,6 +323,10 @@ class WarmKDTreeIndex(Unbuilt):
         no_hint = np.empty(0, dtype=np.int64)
         _query(*self._tree, queries, bound2, no_hint if hint is None else hint, distances, indices)
         return mark_misses(distances, indices, bound)
+
+    def warm_up(self) -> None:
+        """Compile the build and query kernels (see regpipe.warmup)."""
+        exercise_index(attrs.evolve(self))
 
 
 @hookimpl

@@ -1,0 +1,106 @@
+"""Warm-up: pay for compilation before a timed stage, never inside one.
+
+regpipe's kernels are compiled by numba on their first call in a process (or
+loaded from its on-disk cache, which also takes time).  A component whose
+first call is slower than the rest defines an optional method::
+
+    def warm_up(self) -> None:
+        '''Run once on tiny inputs, exercising every kernel a real call would.'''
+
+:func:`warm_up` calls it once per process for each component (by type and
+parameters), and returns the seconds it took, so the pipeline and the bench
+report compilation beside the stage times instead of inside them.  The tiny
+clouds below are what the built-ins warm up on: they have the same array types
+and flags as the pipeline's data (read-only float64 points, int64 faces), so
+what is compiled for them is what a real run calls.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from functools import cache
+
+import numpy as np
+
+from regpipe.cloud import PointCloud
+
+_warm: set[tuple[type, str]] = set()
+_lock = threading.Lock()  # Dask runs tasks in threads; warm each component once
+
+
+def warm_up(*components: object) -> float:
+    """Warm each component up (once per process); the seconds spent, 0.0 when all were warm."""
+    start = time.perf_counter()
+    for component in components:
+        method = getattr(component, "warm_up", None)
+        if not callable(method):
+            continue
+        key = (type(component), repr(component))  # parameters may choose other kernels
+        with _lock:
+            if key in _warm:
+                continue
+            method()
+            _warm.add(key)
+    return time.perf_counter() - start
+
+
+def is_warm(component: object) -> bool:
+    """Whether :func:`warm_up` has already run for this component (or it needs none)."""
+    if not callable(getattr(component, "warm_up", None)):
+        return True
+    return (type(component), repr(component)) in _warm
+
+
+@cache
+def tiny_cloud(points: int = 400) -> PointCloud:
+    """A small, seeded cloud on a bumpy sphere: a surface, like real data (not flat, no duplicates)."""
+    rng = np.random.default_rng(7)
+    directions = rng.normal(size=(points, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    radius = 1.0 + 0.1 * np.sin(3 * directions[:, 0]) * np.cos(2 * directions[:, 1])
+    return PointCloud(directions * radius[:, None])
+
+
+@cache
+def tiny_mesh(subdivisions: int = 2) -> PointCloud:
+    """A small triangle mesh (a subdivided octahedron, pushed onto the bumpy sphere), with faces."""
+    vertices = [np.array(v, float) for v in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]
+    faces = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    for _ in range(subdivisions):
+        midpoint: dict[tuple[int, int], int] = {}
+
+        def middle(a: int, b: int) -> int:
+            key = (min(a, b), max(a, b))
+            if key not in midpoint:
+                midpoint[key] = len(vertices)
+                vertices.append((vertices[a] + vertices[b]) / 2)
+            return midpoint[key]
+
+        faces = [f for a, b, c in faces
+                 for ab, bc, ca in [(middle(a, b), middle(b, c), middle(c, a))]
+                 for f in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+    points = np.array(vertices)
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    radius = 1.0 + 0.1 * np.sin(3 * points[:, 0]) * np.cos(2 * points[:, 1])
+    return PointCloud(points * radius[:, None], faces=np.array(faces, dtype=np.int64))
+
+
+def moved(cloud: PointCloud, degrees: float = 5.0, shift: float = 0.02) -> np.ndarray:
+    """The cloud's points turned about z and shifted: writable queries, as an ICP iteration makes them."""
+    angle = np.deg2rad(degrees)
+    c, s = np.cos(angle), np.sin(angle)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return cloud.points @ rotation.T + shift
+
+
+def exercise_index(index) -> None:
+    """Build ``index`` (a fresh, unbuilt one) on the tiny cloud and query it as ICP does.
+
+    Unbounded without a hint first, then bounded with the first answers as the
+    hint: the calls an ICP run makes, with the same array types.
+    """
+    cloud = tiny_cloud()
+    built = index.build(cloud.points)
+    _, hint = built.query(moved(cloud))
+    built.query(moved(cloud, 6.0), 0.5, hint=hint)

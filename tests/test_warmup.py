@@ -1,0 +1,145 @@
+"""Warm-up: after a pipeline's warm-up, its timed run compiles nothing."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import regpipe
+from regpipe import warmup
+
+# Every built-in numba component, in the combinations and on the inputs a pipeline gives it.
+CASES = [
+    ("identity", "warm-kdtree", "icp(max_iterations=5)"),
+    ("random(n=2000)", "warm-kdtree", "icp(max_iterations=5, max_correspondence_distance=0.01)"),
+    ("voxel(size=0.004)", "delaunay", "icp(max_iterations=5)"),
+    ("random(n=1500)", "brute", "icp(max_iterations=3, max_correspondence_distance=0.01)"),
+    ("surface(n=3000)", "kdtree", "icp(max_iterations=3)"),
+    ("lloyd(n=2000)", "kdtree", "icp(max_iterations=3)"),
+    ("lloyd(n=1500, projection='snap', init='voxel', weighting='points')", "kdtree", "icp(max_iterations=3)"),
+    ("lloyd(n=1500, projection='none', init='random', from_faces=False)", "kdtree", "icp(max_iterations=3)"),
+]
+
+SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numba, numpy as np, regpipe
+
+    def signatures():
+        found = {}
+        for name, module in list(sys.modules.items()):
+            if name.startswith("regpipe"):
+                for attr, value in vars(module).items():
+                    if isinstance(value, numba.core.dispatcher.Dispatcher):
+                        found[f"{name}.{attr}"] = {str(s) for s in value.signatures}
+        return found
+
+    bunny = regpipe.datasets.load("stanford-bunny")
+    truth = regpipe.RigidTransform.from_rotvec([0.0, 0.0, 0.2], [0.004, 0.0, 0.0])
+    scans = [regpipe.datasets.load(f"stanford-bunny-scans/{name}") for name in ("bun045", "bun000")]
+    few = bunny.select(np.arange(0, len(bunny), 18))  # 2k points: lloyd spreads them out (splats) for 1500 sites
+    inputs = {"mesh": (bunny, bunny.transformed(truth)), "scans": tuple(scans), "few": (few, few.transformed(truth))}
+    compiled = []
+    for sampler, index, registrar in json.loads(sys.argv[1]):
+        pipeline = regpipe.Pipeline(sampler, index=index, registrar=registrar)
+        pipeline.warm_up()
+        for name, (source, target) in inputs.items():
+            if (name == "few" and not sampler.startswith("lloyd")) or (name != "mesh" and sampler.startswith("surface")):
+                continue
+            before = signatures()
+            pipeline.run(source, target)
+            after = signatures()
+            for kernel, signatures_after in after.items():
+                new = signatures_after - before.get(kernel, set())
+                if new:
+                    compiled.append([sampler, index, name, kernel, sorted(new)])
+    print(json.dumps(compiled))
+""")
+
+
+@pytest.mark.slow
+def test_a_warmed_up_pipeline_compiles_nothing_while_timed():
+    """In a fresh process, each pipeline's run after its warm-up adds no compiled signature to any kernel."""
+    out = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(CASES)], capture_output=True, text=True,
+                         timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert compiled == [], compiled
+
+
+def test_the_check_above_can_fail():
+    """A kernel first called inside the timed run shows up as a new signature (the check is not vacuous)."""
+    script = SCRIPT.replace("pipeline.warm_up()", "pass")
+    out = subprocess.run([sys.executable, "-c", script, json.dumps(CASES[:1])], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert any(kernel.endswith("_pair_moments") for _, _, _, kernel, _ in compiled), compiled
+
+
+class Counting:
+    """A component whose warm-up is counted."""
+
+    def __init__(self, label="a"):
+        self.label, self.calls = label, 0
+
+    def __repr__(self):
+        return f"Counting({self.label!r})"
+
+    def warm_up(self):
+        self.calls += 1
+
+
+def test_warm_up_runs_once_per_component_value():
+    a, same, other = Counting("once"), Counting("once"), Counting("other")
+    assert not warmup.is_warm(a)
+    warmup.warm_up(a, same, other)
+    warmup.warm_up(a)
+    assert (a.calls, same.calls, other.calls) == (1, 0, 1)
+    assert warmup.is_warm(same) and warmup.is_warm(object())  # nothing to warm: warm
+
+
+def test_a_failing_warm_up_is_not_marked_warm():
+    class Broken(Counting):
+        def warm_up(self):
+            raise RuntimeError("no")
+
+    broken = Broken("broken")
+    with pytest.raises(RuntimeError):
+        warmup.warm_up(broken)
+    assert not warmup.is_warm(broken)
+
+
+def test_pipeline_times_warm_up_apart(bunny):
+    source = bunny.select(np.arange(0, len(bunny), 9))
+    target = source.transformed(regpipe.RigidTransform.from_rotvec([0.0, 0.0, 0.1]))
+    fresh = Counting("pipeline")
+
+    class Sampler:
+        def sample(self, cloud, rng):
+            return cloud
+
+        def warm_up(self):
+            fresh.warm_up()
+
+        def __repr__(self):
+            return "Sampler()"
+
+    pipeline = regpipe.Pipeline(Sampler(), registrar="icp(max_iterations=3)")
+    first = pipeline.run(source, target)
+    second = pipeline.run(source, target)
+    assert fresh.calls == 1
+    t = first.timings
+    assert t.warmup_s > 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.register_s)
+    assert second.timings.warmup_s < first.timings.warmup_s
+    assert all(warmup.is_warm(part) for part in (pipeline.sampler, pipeline.index, pipeline.registrar))
+    assert first.to_dict()["timings"]["warmup_s"] == t.warmup_s
+
+
+def test_tiny_clouds_are_surfaces():
+    cloud, mesh = warmup.tiny_cloud(), warmup.tiny_mesh()
+    assert len(np.unique(cloud.points, axis=0)) == len(cloud)
+    assert mesh.faces is not None and mesh.faces.max() < len(mesh)
+    assert not cloud.points.flags.writeable  # the pipeline's clouds are read-only too

@@ -6,7 +6,7 @@
 Problems (each 30 iterations, every other stopping rule off on both sides, the
 same maximum correspondence distance):
 
-- ``bunny-6k``: the bundled Bunny, 5 mm voxels (about 6k points), against a
+- ``bunny-6k``: the bundled Bunny, 3.5 mm voxels (5,949 points), against a
   copy moved by 15 degrees and 2% of its diagonal; distance 10% of the diagonal;
 - ``bun045-bun000``: two real range scans (40k points each, partial overlap)
   from their raw scanner frames; distance 1 cm;
@@ -49,7 +49,7 @@ def moved_copy(cloud: regpipe.PointCloud, seed: int = 1):
 def problems(data_dir: bool):
     """(name, source, target, truth, max correspondence distance), smallest first."""
     bunny = regpipe.datasets.load("stanford-bunny")
-    small = regpipe.create("sampler", "voxel(size=0.005)").sample(bunny, np.random.default_rng(0))
+    small = regpipe.create("sampler", "voxel(size=0.0035)").sample(bunny, np.random.default_rng(0))
     out = [("bunny-6k", *moved_copy(small))]
     a, b = regpipe.datasets.load("stanford-bunny-scans/bun045"), regpipe.datasets.load("stanford-bunny-scans/bun000")
     out.append(("bun045-bun000", a, b, regpipe.datasets.ground_truth("stanford-bunny-scans/bun045",

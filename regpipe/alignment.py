@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Relative size of the second singular value of the cross-covariance below
@@ -40,12 +42,19 @@ def fit_from_moments(
     registrar that accumulates these sums in one pass skip building the pairs.
     """
     u, s, vt = np.linalg.svd(covariance)
-    if not np.isfinite(s).all() or s[0] <= 0.0:
+    largest, middle = float(s[0]), float(s[1])
+    if not (math.isfinite(largest) and largest > 0.0):
         raise DegenerateCorrespondences("all correspondences coincide")
-    if s[1] <= COLLINEAR_TOL * s[0]:
+    if middle <= COLLINEAR_TOL * largest:
         raise DegenerateCorrespondences("correspondences are collinear")
-    fix = np.ones(3)
-    fix[2] = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rotation = (vt.T * fix) @ u.T
+    rotation = vt.T @ u.T
+    if _det3(rotation) < 0:  # the reflection: turn about the least determined axis instead
+        vt[2] = -vt[2]
+        rotation = vt.T @ u.T
     translation = target_mean - rotation @ source_mean
     return rotation, translation
+
+
+def _det3(m: np.ndarray) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()  # scalar arithmetic: a registrar calls this every iteration
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)

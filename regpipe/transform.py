@@ -38,6 +38,7 @@ def _real_array(value, what: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _rigid_matrix(value) -> np.ndarray:
+    # Every registrar iteration makes one of these: the checks are written to cost microseconds.
     try:
         matrix = np.asarray(value)
         if matrix.dtype.kind not in "biuf":
@@ -49,20 +50,25 @@ def _rigid_matrix(value) -> np.ndarray:
         raise InputError(f"transform: expected a 4 x 4 matrix, got shape {matrix.shape}")
     if not np.isfinite(matrix).all():
         raise InputError("transform: matrix has non-finite entries")
-    if not np.allclose(matrix[3], (0.0, 0.0, 0.0, 1.0), rtol=0.0, atol=1e-9):
+    if np.abs(matrix[3] - _LAST_ROW).max() > 1e-9:
         raise InputError(f"transform: last row must be 0 0 0 1, got {matrix[3].tolist()}")
     rotation = matrix[:3, :3]
-    deviation = np.abs(rotation.T @ rotation - np.eye(3)).max()
+    deviation = np.abs(rotation.T @ rotation - _EYE3).max()
     if deviation > ORTHONORMAL_TOL:
         raise InputError(
             f"transform: rotation block is not orthonormal (max |R^T R - I| = {deviation:.3g}; "
             "scale and shear are not rigid)"
         )
-    if np.linalg.det(rotation) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = rotation.tolist()
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
         raise InputError("transform: rotation block has determinant -1 (a reflection, not a rotation)")
-    matrix[3] = (0.0, 0.0, 0.0, 1.0)
+    matrix[3] = _LAST_ROW
     matrix.setflags(write=False)
     return matrix
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
 
 
 @attrs.frozen(eq=False, repr=False)

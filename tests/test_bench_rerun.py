@@ -30,7 +30,7 @@ rotation_deg = 5
 registrar = "icp(max_iterations=5)"
 """
 KEYS = [("bunny", "icp", 0), ("bunny", "icp", 1)]
-RUN_KEYS = {"started", "ended", "wall_s", "outcome", "command", "executor", "workers", "time_limit_s", "retry_failed",
+RUN_KEYS = {"started", "ended", "wall_s", "outcome", "command", "executor", "workers", "threads_per_worker", "time_limit_s", "retry_failed",
             "counts", "warmup", "environment"}
 
 

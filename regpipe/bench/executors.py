@@ -34,10 +34,14 @@ def pipelines_of(payloads: Iterable[dict]) -> list[dict]:
     return list(seen.values())
 
 
-def _worker(conn, warm: str) -> None:
-    # Start-up first: imports, then every pipeline of the sweep warmed up (compiled), so neither counts
-    # against a task's limit and a task killed for its limit leaves the compiled cache for the next.
-    # Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
+def _worker(conn, warm: str, threads: int) -> None:
+    # Start-up first: a share of the cores, imports, then every pipeline of the sweep warmed up (compiled), so
+    # none of it counts against a task's limit and a task killed for its limit leaves the compiled cache for
+    # the next. Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
+    import numba
+
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # OpenMP libraries (Open3D) read it when they start
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     from regpipe.registry import default_registry
 
     default_registry()
@@ -55,9 +59,9 @@ def _worker(conn, warm: str) -> None:
 class _Slot:
     """One worker process and the task it is running."""
 
-    def __init__(self, context, warm: str):
+    def __init__(self, context, warm: str, threads: int):
         parent, child = context.Pipe()
-        self.process = context.Process(target=_worker, args=(child, warm), daemon=True)
+        self.process = context.Process(target=_worker, args=(child, warm, threads), daemon=True)
         self.process.start()
         child.close()
         self.conn = parent
@@ -94,6 +98,9 @@ class LocalExecutor:
 
     Each worker warms every pipeline of the sweep up before its first task;
     ``warmup_s`` adds up the seconds that took, over all workers started.
+    Each worker gets ``threads`` = cores // workers threads for numba and
+    OpenMP, so parallel kernels of tasks running side by side do not fight over
+    the cores (``--workers 1`` gives a task every core).
     """
 
     name = "local"
@@ -103,6 +110,7 @@ class LocalExecutor:
             raise SpecError(f"--workers must be >= 1, got {workers}")
         self.workers = workers or max(1, (os.cpu_count() or 1))
         self.time_limit_s = time_limit_s
+        self.threads = max(1, (os.cpu_count() or 1) // self.workers)
         self.warmup_s = 0.0
 
     def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
@@ -111,7 +119,7 @@ class LocalExecutor:
             return
         context = multiprocessing.get_context("spawn")  # no fork: worker threads of numpy/numba stay sane
         warm = json.dumps(pipelines_of(pending))
-        slots = [_Slot(context, warm) for _ in range(min(self.workers, len(pending)))]
+        slots = [_Slot(context, warm, self.threads) for _ in range(min(self.workers, len(pending)))]
         try:
             while True:
                 for slot in slots:
@@ -154,7 +162,7 @@ class LocalExecutor:
         self.warmup_s += slot.warmup_s
         slot.warmup_s, slot.payload = 0.0, None
         on_result(record)
-        return _Slot(context, warm) if more else slot
+        return _Slot(context, warm, self.threads) if more else slot
 
 
 def _run_json(message: str, time_limit_s: float) -> str:

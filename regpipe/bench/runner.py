@@ -85,6 +85,7 @@ class RunLog:
     command: tuple[str, ...]
     executor: str
     workers: int | None
+    threads_per_worker: int | None  # numba / OpenMP threads each worker may use (None: the executor's own)
     time_limit_s: float
     retry_failed: bool
     counts: dict[str, int]
@@ -98,7 +99,7 @@ class RunLog:
         return cls(
             started=clock.started, ended=_now(), wall_s=time.perf_counter() - clock.start, outcome=outcome,
             command=tuple(sys.argv), executor=getattr(executor, "name", type(executor).__name__),
-            workers=getattr(executor, "workers", None),
+            workers=getattr(executor, "workers", None), threads_per_worker=getattr(executor, "threads", None),
             time_limit_s=getattr(executor, "time_limit_s", config.time_limit_s), retry_failed=retry_failed,
             counts={name: counts.get(name, 0) for name in results.COUNTS},
             warmup=Warmup(workers_warmup_s, tasks_warmup_s, workers_warmup_s + tasks_warmup_s),

@@ -15,7 +15,7 @@ COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
     "rotation_error_deg_median", "rotation_error_deg_p90", "translation_error_rel_median",
     "translation_error_rel_p90", "iterations_median", "time_to_accuracy_s_median",
-    "sample_s_median", "index_build_s_median", "register_s_median", "total_s_median",
+    "sample_s_median", "index_build_s_median", "register_s_median", "total_s_median", "warmup_s_total",
 ]
 
 
@@ -55,6 +55,8 @@ def summarise(records: list[dict]) -> list[dict]:
             "index_build_s_median": timing("index_build_s"),
             "register_s_median": timing("register_s"),
             "total_s_median": timing("total_s"),
+            # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
+            "warmup_s_total": sum(((r.get("timings") or {}).get("warmup_s") or 0.0) for r in group),
         })
     rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
     return rows
@@ -98,7 +100,7 @@ def table(rows: list[dict]):
 
 # runs.jsonl: one row per invocation ------------------------------------------------
 RUN_COLUMNS = [
-    "started (UTC)", "wall s", "outcome", "executor / workers", "time limit s", "CPU", "cores", "Python",
+    "started (UTC)", "wall s", "outcome", "executor / workers x threads", "time limit s", "CPU", "cores", "Python",
     " / ".join(CORE_LIBRARIES), "regpipe and plugins (wrapped libraries)", "warm-up s (workers + tasks)",
     " / ".join(COUNTS),
 ]
@@ -120,7 +122,7 @@ def _run_cells(run: dict) -> list[list[str]]:
         [_text(_at(run, "started"))],
         [_seconds(_at(run, "wall_s"), 1)],
         [_text(_at(run, "outcome"))],
-        [f"{_text(_at(run, 'executor'))} / {_text(_at(run, 'workers'))}"],
+        [f"{_text(_at(run, 'executor'))} / {_text(_at(run, 'workers'))} x {_text(_at(run, 'threads_per_worker'))}"],
         [_fmt(_real(_at(run, "time_limit_s")), 4)],
         [_text(_at(env, "cpu"))],
         [_text(_at(env, "logical_cores"))],

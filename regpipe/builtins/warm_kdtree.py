@@ -22,7 +22,7 @@ import attrs
 import numpy as np
 from numba import njit, prange
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
 from regpipe.builtins._validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
@@ -221,79 +221,96 @@ def _inside(boxes, node, qx, qy, qz, r):
 
 
 @njit(parallel=True, cache=True)
-def _query(sorted_points, order, position, boxes, frames, split_dim, split_value, depth, queries, bound2, hint,
+def _query(sorted_points, order, position, boxes, frames, split_dim, split_value, depth, queries, bound, hint,
            distances, indices):
-    """Per query: scan the leaf of the hint (else the leaf cell the query is in), then climb.
+    """Nearest point of every query within ``bound`` (see _nearest), in chunks that allocate their stacks once."""
+    m = queries.shape[0]
+    # Search a hair past the bound, then keep what is within it: a target exactly at the bound counts.
+    bound2 = np.nextafter(bound * bound, np.inf)
+    chunks = max(1, min(m // 64, 256))
+    for c in prange(chunks):
+        stack = np.empty(depth + 2, np.int64)
+        stack_bound = np.empty(depth + 2)
+        for j in range(c * m // chunks, (c + 1) * m // chunks):
+            start = position[hint[j]] if hint.shape[0] > 0 and hint[j] >= 0 else -1
+            best, best2 = _nearest(sorted_points, boxes, frames, split_dim, split_value, depth, queries[j, 0],
+                                   queries[j, 1], queries[j, 2], bound2, start, stack, stack_bound)
+            distance = math.sqrt(best2)
+            if best >= 0 and distance <= bound:
+                distances[j] = distance
+                indices[j] = order[best]
+            else:
+                distances[j] = np.inf
+                indices[j] = -1
 
-    Climbing from a node to its parent searches the sibling's subtree depth first, nearer
-    child first, skipping what the best distance so far rules out.  The climb stops once the
-    ball of that distance lies inside the node's box: every point outside the node's subtree
+
+@njit(inline="always")
+def _nearest(sorted_points, boxes, frames, split_dim, split_value, depth, qx, qy, qz, bound2, start, stack,
+             stack_bound):
+    """Sorted row and squared distance of the nearest point within ``bound2`` (-1 if none).
+
+    Scans the leaf holding sorted row ``start`` (the hint's; -1: the leaf cell
+    the query is in), then climbs.  Climbing from a node to its parent searches
+    the sibling's subtree depth first, nearer child first, skipping what the
+    best distance so far rules out.  The climb stops once the ball of that
+    distance lies inside the node's box: every point outside the node's subtree
     lies beyond the box, on the far side of some split plane.
     """
     n = sorted_points.shape[0]
     internal = (1 << depth) - 1
-    use_hint = hint.shape[0] > 0
-    for j in prange(queries.shape[0]):
-        qx, qy, qz = queries[j, 0], queries[j, 1], queries[j, 2]
-        best, best2 = -1, bound2
-        if use_hint and hint[j] >= 0:
-            start = position[hint[j]]
-            leaf = (((start + 1) << depth) + n - 1) // n - 1
-        else:
-            node = 0
-            while node < internal:
-                node = 2 * node + (1 if queries[j, split_dim[node]] < split_value[node] else 2)
-            leaf = node - internal
-        for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
-            dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 < best2:
-                best2 = d2
-                best = i
-        stack = np.empty(depth + 2, np.int64)
-        stack_bound = np.empty(depth + 2)
-        node = internal + leaf
-        while node > 0 and not _inside(boxes, node, qx, qy, qz, math.sqrt(best2) * (1.0 + 1e-12)):
-            stack[0] = node + 1 if node & 1 else node - 1  # the sibling
-            stack_bound[0] = _box_distance2(boxes, stack[0], qx, qy, qz)
-            top = 1
-            while top > 0:
-                top -= 1
-                sub = stack[top]
-                if stack_bound[top] >= best2:  # the bound may have shrunk since the node was put aside
-                    continue
-                while sub < internal:  # down the nearer child; the other waits on the stack if in reach
-                    left = 2 * sub + 1
-                    d_left = _box_distance2(boxes, left, qx, qy, qz)
-                    d_right = _box_distance2(boxes, left + 1, qx, qy, qz)
-                    near, far, d_near, d_far = left, left + 1, d_left, d_right
-                    if d_right < d_left:
-                        near, far, d_near, d_far = left + 1, left, d_right, d_left
-                    if d_far < best2:
-                        stack[top] = far
-                        stack_bound[top] = d_far
-                        top += 1
-                    if d_near >= best2:
-                        sub = -1
-                        break
-                    sub = near
-                # a leaf: its oriented box, tight around a flat patch, often rules it out before its points
-                if sub < 0 or _oriented_distance2(frames, sub - internal, qx, qy, qz) >= best2:
-                    continue
-                first = ((sub - internal) * n) >> depth
-                for i in range(first, ((sub - internal + 1) * n) >> depth):
-                    dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 < best2:
-                        best2 = d2
-                        best = i
-            node = (node - 1) >> 1
-        if best >= 0:
-            distances[j] = math.sqrt(best2)
-            indices[j] = order[best]
-        else:
-            distances[j] = np.inf
-            indices[j] = -1
+    best, best2 = -1, bound2
+    if start >= 0:
+        leaf = (((start + 1) << depth) + n - 1) // n - 1
+    else:
+        node = 0
+        while node < internal:
+            dim = split_dim[node]
+            coordinate = qx if dim == 0 else (qy if dim == 1 else qz)
+            node = 2 * node + (1 if coordinate < split_value[node] else 2)
+        leaf = node - internal
+    for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
+        dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best2:
+            best2 = d2
+            best = i
+    node = internal + leaf
+    while node > 0 and not _inside(boxes, node, qx, qy, qz, math.sqrt(best2) * (1.0 + 1e-12)):
+        stack[0] = node + 1 if node & 1 else node - 1  # the sibling
+        stack_bound[0] = _box_distance2(boxes, stack[0], qx, qy, qz)
+        top = 1
+        while top > 0:
+            top -= 1
+            sub = stack[top]
+            if stack_bound[top] >= best2:  # the bound may have shrunk since the node was put aside
+                continue
+            while sub < internal:  # down the nearer child; the other waits on the stack if in reach
+                left = 2 * sub + 1
+                d_left = _box_distance2(boxes, left, qx, qy, qz)
+                d_right = _box_distance2(boxes, left + 1, qx, qy, qz)
+                near, far, d_near, d_far = left, left + 1, d_left, d_right
+                if d_right < d_left:
+                    near, far, d_near, d_far = left + 1, left, d_right, d_left
+                if d_far < best2:
+                    stack[top] = far
+                    stack_bound[top] = d_far
+                    top += 1
+                if d_near >= best2:
+                    sub = -1
+                    break
+                sub = near
+            # a leaf: its oriented box, tight around a flat patch, often rules it out before its points
+            if sub < 0 or _oriented_distance2(frames, sub - internal, qx, qy, qz) >= best2:
+                continue
+            first = ((sub - internal) * n) >> depth
+            for i in range(first, ((sub - internal + 1) * n) >> depth):
+                dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
+                d2 = dx * dx + dy * dy + dz * dz
+                if d2 < best2:
+                    best2 = d2
+                    best = i
+        node = (node - 1) >> 1
+    return best, best2
 
 
 @attrs.define
@@ -316,13 +333,11 @@ class WarmKDTreeIndex(Unbuilt):
         queries = check_points(points, "warm-kdtree query")
         bound = check_max_distance(max_distance)
         hint = check_hint(hint, len(queries), len(self._tree[0]))
-        # Accept a target exactly at max_distance, as the other indexes do: nudge the squared bound up.
-        bound2 = np.nextafter(bound * bound, np.inf)
         distances = np.empty(len(queries))
         indices = np.empty(len(queries), dtype=np.int64)
         no_hint = np.empty(0, dtype=np.int64)
-        _query(*self._tree, queries, bound2, no_hint if hint is None else hint, distances, indices)
-        return mark_misses(distances, indices, bound)
+        _query(*self._tree, queries, bound, no_hint if hint is None else hint, distances, indices)
+        return distances, indices
 
     def warm_up(self) -> None:
         """Compile the build and query kernels (see regpipe.warmup)."""

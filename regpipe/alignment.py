@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+from numba import njit
 
 #: Relative size of the second singular value of the cross-covariance below
 #: which the pairs are treated as collinear (rotation about the line undetermined).
@@ -29,10 +28,11 @@ def best_fit_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarr
         raise DegenerateCorrespondences(f"{len(source)} correspondences, at least 3 are needed")
     source_mean = source.mean(axis=0)
     target_mean = target.mean(axis=0)
-    covariance = (source - source_mean).T @ (target - target_mean)
+    covariance = np.ascontiguousarray((source - source_mean).T @ (target - target_mean))
     return fit_from_moments(source_mean, target_mean, covariance)
 
 
+@njit(cache=True)
 def fit_from_moments(
     source_mean: np.ndarray, target_mean: np.ndarray, covariance: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -40,21 +40,17 @@ def fit_from_moments(
 
     (Any positive multiple of the covariance gives the same answer.)  Lets a
     registrar that accumulates these sums in one pass skip building the pairs.
+    Compiled: an ICP iteration calls it once, and numpy's per-call overhead on
+    3 x 3 matrices would cost more than the arithmetic.
     """
     u, s, vt = np.linalg.svd(covariance)
-    largest, middle = float(s[0]), float(s[1])
-    if not (math.isfinite(largest) and largest > 0.0):
+    if not (np.isfinite(s[0]) and s[0] > 0.0):
         raise DegenerateCorrespondences("all correspondences coincide")
-    if middle <= COLLINEAR_TOL * largest:
+    if s[1] <= COLLINEAR_TOL * s[0]:
         raise DegenerateCorrespondences("correspondences are collinear")
     rotation = vt.T @ u.T
-    if _det3(rotation) < 0:  # the reflection: turn about the least determined axis instead
+    if np.linalg.det(rotation) < 0:  # the reflection: turn about the least determined axis instead
         vt[2] = -vt[2]
         rotation = vt.T @ u.T
     translation = target_mean - rotation @ source_mean
     return rotation, translation
-
-
-def _det3(m: np.ndarray) -> float:
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()  # scalar arithmetic: a registrar calls this every iteration
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)

@@ -8,6 +8,7 @@ as scipy and bun.conf write them.
 from __future__ import annotations
 
 import io
+import math
 import warnings
 from pathlib import Path
 
@@ -48,18 +49,21 @@ def _rigid_matrix(value) -> np.ndarray:
         raise InputError(f"transform: cannot be read as a 4 x 4 matrix ({exc})") from None
     if matrix.shape != (4, 4):
         raise InputError(f"transform: expected a 4 x 4 matrix, got shape {matrix.shape}")
-    if not np.isfinite(matrix).all():
+    rows = matrix.tolist()  # checks on Python floats: numpy's per-call overhead dwarfs 16 numbers
+    if not all(map(math.isfinite, rows[0] + rows[1] + rows[2] + rows[3])):
         raise InputError("transform: matrix has non-finite entries")
-    if np.abs(matrix[3] - _LAST_ROW).max() > 1e-9:
-        raise InputError(f"transform: last row must be 0 0 0 1, got {matrix[3].tolist()}")
-    rotation = matrix[:3, :3]
-    deviation = np.abs(rotation.T @ rotation - _EYE3).max()
+    if max(abs(rows[3][0]), abs(rows[3][1]), abs(rows[3][2]), abs(rows[3][3] - 1.0)) > 1e-9:
+        raise InputError(f"transform: last row must be 0 0 0 1, got {rows[3]}")
+    (a, b, c, _), (d, e, f, _), (g, h, i, _) = rows[:3]
+    deviation = max(  # max |R^T R - I|: the columns' lengths and dot products
+        abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(c * c + f * f + i * i - 1.0),
+        abs(a * b + d * e + g * h), abs(a * c + d * f + g * i), abs(b * c + e * f + h * i),
+    )
     if deviation > ORTHONORMAL_TOL:
         raise InputError(
             f"transform: rotation block is not orthonormal (max |R^T R - I| = {deviation:.3g}; "
             "scale and shear are not rigid)"
         )
-    (a, b, c), (d, e, f), (g, h, i) = rotation.tolist()
     if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
         raise InputError("transform: rotation block has determinant -1 (a reflection, not a rotation)")
     matrix[3] = _LAST_ROW
@@ -68,7 +72,6 @@ def _rigid_matrix(value) -> np.ndarray:
 
 
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
-_EYE3 = np.eye(3)
 
 
 @attrs.frozen(eq=False, repr=False)

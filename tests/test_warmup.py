@@ -14,6 +14,7 @@ from regpipe import warmup
 # Every built-in numba component, in the combinations and on the inputs a pipeline gives it.
 CASES = [
     ("identity", "warm-kdtree", "icp(max_iterations=5)"),
+    ("surface(n=60000)", "warm-kdtree", "icp(max_iterations=3)"),  # over icp.SERIAL_BELOW: its parallel passes
     ("random(n=2000)", "warm-kdtree", "icp(max_iterations=5, max_correspondence_distance=0.01)"),
     ("voxel(size=0.004)", "delaunay", "icp(max_iterations=5)"),
     ("random(n=1500)", "brute", "icp(max_iterations=3, max_correspondence_distance=0.01)"),
@@ -76,7 +77,7 @@ def test_the_check_above_can_fail():
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
-    assert any(kernel.endswith("_pair_moments") for _, _, _, kernel, _ in compiled), compiled
+    assert any("_pair_moments" in kernel for _, _, _, kernel, _ in compiled), compiled
 
 
 class Counting:

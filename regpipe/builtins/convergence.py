@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
+from numba import njit
 
 #: Reasons a registrar reports in RegistrationResult.stop_reason.
 CONVERGED_REASONS = frozenset({"relative-change", "small-motion"})
@@ -76,6 +77,7 @@ class TimeBudget:
         return "time-budget" if current.elapsed >= self.seconds else None
 
 
+@njit(cache=True)  # once per iteration: numpy's per-call overhead on 3 x 3 matrices would cost more
 def rms_motion(rotation: np.ndarray, translation: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> float:
     """RMS of |R p + t - p| over points p with this mean and (biased) covariance: no N x 3 temporaries.
 
@@ -83,4 +85,4 @@ def rms_motion(rotation: np.ndarray, translation: np.ndarray, mean: np.ndarray, 
     """
     a = rotation - np.eye(3)
     squared = np.sum((a @ mean + translation) ** 2) + np.trace(a @ covariance @ a.T)
-    return float(np.sqrt(max(squared, 0.0)))
+    return np.sqrt(max(squared, 0.0))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import time
+import types
 
 import attrs
 import numpy as np
@@ -30,7 +31,6 @@ from regpipe.transform import RigidTransform
 from regpipe.warmup import moved as moved_points, tiny_cloud
 
 
-@njit(parallel=True, cache=True)
 def _move(points, rotation, translation, out):
     """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries)."""
     for i in prange(points.shape[0]):
@@ -39,7 +39,6 @@ def _move(points, rotation, translation, out):
             out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
 
 
-@njit(parallel=True, cache=True)
 def _pair_moments(moved, target, indices, centre):
     """One pass over the pairs (row >= 0): everything the fit and the rmse need.
 
@@ -95,6 +94,21 @@ def _pair_moments(moved, target, indices, centre):
     return partial.sum(axis=0), bad.sum()
 
 
+#: Below this many source points the loop's own passes run on one thread: waking the others would cost more.
+SERIAL_BELOW = 50_000
+
+
+def _serial_and_parallel(function):
+    """One loop compiled twice: serial (prange is range there) and parallel, cached apart (by name)."""
+    serial = types.FunctionType(function.__code__, function.__globals__, f"{function.__name__}_serial")
+    serial.__qualname__ = serial.__name__
+    return njit(cache=True)(serial), njit(parallel=True, cache=True)(function)
+
+
+_move_serial, _move_parallel = _serial_and_parallel(_move)
+_pair_moments_serial, _pair_moments_parallel = _serial_and_parallel(_pair_moments)
+
+
 @attrs.frozen
 class Pairs:
     """One iteration's correspondences, summarised by their moments (see _pair_moments)."""
@@ -107,12 +121,19 @@ class Pairs:
 
     @classmethod
     def from_moments(cls, moments: np.ndarray, centre: np.ndarray) -> Pairs:
-        count = int(moments[0])
-        if not count:
-            return cls(0, 0.0, centre, centre, np.zeros((3, 3)))
-        s_mean, t_mean = moments[2:5] / count, moments[5:8] / count
-        cross = moments[8:17].reshape(3, 3) / count - np.outer(s_mean, t_mean)
-        return cls(count, float(np.sqrt(moments[1] / count)), s_mean + centre, t_mean + centre, cross)
+        count, rmse, source_mean, target_mean, cross = _summarise(moments, centre)
+        return cls(int(count), rmse, source_mean, target_mean, cross)
+
+
+@njit(cache=True)  # once per iteration: numpy's per-call overhead on 3-vectors would cost more than the sums
+def _summarise(moments, centre):
+    """Pair count, rmse, means and cross-covariance from the sums of _pair_moments taken about ``centre``."""
+    count = moments[0]
+    if count == 0:
+        return 0.0, 0.0, centre.copy(), centre.copy(), np.zeros((3, 3))
+    s_mean, t_mean = moments[2:5] / count, moments[5:8] / count
+    cross = moments[8:17].copy().reshape(3, 3) / count - np.outer(s_mean, t_mean)
+    return count, np.sqrt(moments[1] / count), s_mean + centre, t_mean + centre, cross
 
 
 def checked_answer(index: NeighborIndex, distances, indices, queries: int) -> np.ndarray:
@@ -125,7 +146,7 @@ def checked_answer(index: NeighborIndex, distances, indices, queries: int) -> np
     if distances.shape != (queries,) or indices.shape != (queries,):
         raise PluginError(f"index {name} answered {queries} queries with arrays of shapes "
                           f"{distances.shape} and {indices.shape}")
-    if not np.issubdtype(indices.dtype, np.integer) or not np.issubdtype(distances.dtype, np.floating):
+    if indices.dtype.kind not in "iu" or distances.dtype.kind != "f":
         raise PluginError(f"index {name} returned dtypes {distances.dtype} and {indices.dtype}, not float and int")
     return np.ascontiguousarray(indices, dtype=np.int64)
 
@@ -198,17 +219,19 @@ class PointToPointICP:
         # Last iteration's answers start this iteration's searches, for indexes that take hints.
         hinted = takes_hint(index)
         hint = None
+        parallel = len(src) >= SERIAL_BELOW
+        move, pair_moments = (_move_parallel, _pair_moments_parallel) if parallel else (_move_serial, _pair_moments_serial)
 
         def measure(iteration: int, motion: float = 0.0) -> tuple[State, Pairs]:
             nonlocal hint
-            _move(src, rotation, translation, moved)
+            move(src, rotation, translation, moved)
             if hinted:
                 distances, indices = index.query(moved, self.max_correspondence_distance, hint=hint)
             else:
                 distances, indices = index.query(moved, self.max_correspondence_distance)
             indices = hint = checked_answer(index, distances, indices, len(src))
             at = rotation @ centre + translation
-            moments, bad = _pair_moments(moved, dst, indices, at)
+            moments, bad = pair_moments(moved, dst, indices, at)
             if bad:
                 raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {len(dst)})")
             pairs = Pairs.from_moments(moments, at)
@@ -256,6 +279,10 @@ class PointToPointICP:
         target = PointCloud(moved_points(cloud))
         short = attrs.evolve(self, max_iterations=2, max_time_s=None)
         short.register(cloud, target, RigidTransform.identity(), KDTreeIndex().build(target.points))
+        # the tiny cloud took the serial passes; large ones take the parallel ones, with the same argument types
+        moved = np.empty_like(cloud.points)
+        _move_parallel(cloud.points, np.eye(3), np.zeros(3), moved)
+        _pair_moments_parallel(moved, target.points, np.arange(len(cloud), dtype=np.int64), np.zeros(3))
 
 
 @hookimpl

@@ -110,11 +110,33 @@ def _build(points, depth):
             for rank in range(subtree * width, (subtree + 1) * width):
                 _split(points, order, boxes, split_dim, split_value, depth, n, level, rank)
     sorted_points = np.empty((n, 3))
-    position = np.empty(n, np.int64)
-    for i in prange(n):
-        sorted_points[i] = points[order[i]]
-        position[order[i]] = i
-    return order, position, boxes, split_dim, split_value, sorted_points
+    leaf_of = np.empty(n, np.int64)  # by target row: the leaf holding it, where a search hinted with it starts
+    for leaf in prange(1 << depth):
+        for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
+            sorted_points[i] = points[order[i]]
+            leaf_of[order[i]] = leaf
+    return order, leaf_of, boxes, _cells(split_dim, split_value, depth), split_dim, split_value, sorted_points
+
+
+@njit(cache=True)
+def _cells(split_dim, split_value, depth):
+    """Each node's cell: the box its ancestors' split planes cut out of space (closed; ties may sit on a plane).
+
+    Every target point outside a node's subtree lies outside its cell, so a
+    ball inside the cell holds no point nearer than the subtree's own.
+    """
+    internal = (1 << depth) - 1
+    cells = np.empty((2 * internal + 1, 6))
+    cells[0, :3] = -np.inf
+    cells[0, 3:] = np.inf
+    for node in range(internal):  # parents come before their children
+        dim, value = split_dim[node], split_value[node]
+        left, right = 2 * node + 1, 2 * node + 2
+        cells[left] = cells[node]
+        cells[right] = cells[node]
+        cells[left, 3 + dim] = value
+        cells[right, dim] = value
+    return cells
 
 
 @njit(cache=True)
@@ -215,13 +237,13 @@ def _box_distance2(boxes, node, qx, qy, qz):
 
 @njit(inline="always")
 def _inside(boxes, node, qx, qy, qz, r):
-    """Whether the ball of radius r about q lies inside the node's box."""
+    """Whether the ball of radius r about q lies inside the node's box (or cell)."""
     return (boxes[node, 0] <= qx - r and qx + r <= boxes[node, 3] and boxes[node, 1] <= qy - r
             and qy + r <= boxes[node, 4] and boxes[node, 2] <= qz - r and qz + r <= boxes[node, 5])
 
 
 @njit(parallel=True, cache=True)
-def _query(sorted_points, order, position, boxes, frames, split_dim, split_value, depth, queries, bound, hint,
+def _query(sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth, queries, bound, hint,
            distances, indices):
     """Nearest point of every query within ``bound`` (see _nearest), in chunks that allocate their stacks once."""
     m = queries.shape[0]
@@ -232,8 +254,8 @@ def _query(sorted_points, order, position, boxes, frames, split_dim, split_value
         stack = np.empty(depth + 2, np.int64)
         stack_bound = np.empty(depth + 2)
         for j in range(c * m // chunks, (c + 1) * m // chunks):
-            start = position[hint[j]] if hint.shape[0] > 0 and hint[j] >= 0 else -1
-            best, best2 = _nearest(sorted_points, boxes, frames, split_dim, split_value, depth, queries[j, 0],
+            start = leaf_of[hint[j]] if hint.shape[0] > 0 and hint[j] >= 0 else -1
+            best, best2 = _nearest(sorted_points, boxes, cells, frames, split_dim, split_value, depth, queries[j, 0],
                                    queries[j, 1], queries[j, 2], bound2, start, stack, stack_bound)
             distance = math.sqrt(best2)
             if best >= 0 and distance <= bound:
@@ -245,22 +267,25 @@ def _query(sorted_points, order, position, boxes, frames, split_dim, split_value
 
 
 @njit(inline="always")
-def _nearest(sorted_points, boxes, frames, split_dim, split_value, depth, qx, qy, qz, bound2, start, stack,
+def _nearest(sorted_points, boxes, cells, frames, split_dim, split_value, depth, qx, qy, qz, bound2, start, stack,
              stack_bound):
     """Sorted row and squared distance of the nearest point within ``bound2`` (-1 if none).
 
-    Scans the leaf holding sorted row ``start`` (the hint's; -1: the leaf cell
-    the query is in), then climbs.  Climbing from a node to its parent searches
+    Scans leaf ``start`` (the hint's; -1: the leaf cell the query is in), then
+    climbs.  Climbing from a node to its parent searches
     the sibling's subtree depth first, nearer child first, skipping what the
     best distance so far rules out.  The climb stops once the ball of that
-    distance lies inside the node's box: every point outside the node's subtree
-    lies beyond the box, on the far side of some split plane.
+    distance lies inside the node's cell: every point outside the node's
+    subtree lies beyond the cell, on the far side of some split plane.  (The
+    cell, not the tight box: around a thin patch of surface the ball is rarely
+    inside the box, but usually inside the leaf's cell, so most searches end
+    where they start.)
     """
     n = sorted_points.shape[0]
     internal = (1 << depth) - 1
     best, best2 = -1, bound2
     if start >= 0:
-        leaf = (((start + 1) << depth) + n - 1) // n - 1
+        leaf = start
     else:
         node = 0
         while node < internal:
@@ -275,7 +300,7 @@ def _nearest(sorted_points, boxes, frames, split_dim, split_value, depth, qx, qy
             best2 = d2
             best = i
     node = internal + leaf
-    while node > 0 and not _inside(boxes, node, qx, qy, qz, math.sqrt(best2) * (1.0 + 1e-12)):
+    while node > 0 and not _inside(cells, node, qx, qy, qz, math.sqrt(best2) * (1.0 + 1e-12)):
         stack[0] = node + 1 if node & 1 else node - 1  # the sibling
         stack_bound[0] = _box_distance2(boxes, stack[0], qx, qy, qz)
         top = 1
@@ -323,9 +348,9 @@ class WarmKDTreeIndex(Unbuilt):
     def build(self, points: np.ndarray) -> WarmKDTreeIndex:
         points = check_target(points, "warm-kdtree build")
         depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
-        order, position, boxes, split_dim, split_value, sorted_points = _build(points, depth)
+        order, leaf_of, boxes, cells, split_dim, split_value, sorted_points = _build(points, depth)
         frames = _oriented_boxes(sorted_points, depth)
-        self._tree = (sorted_points, order, position, boxes, frames, split_dim, split_value, depth)
+        self._tree = (sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
         return self
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):

@@ -1,6 +1,7 @@
 """Rerunning a sweep: --retry-failed, --time-limit and the per-invocation log runs.jsonl."""
 
 import json
+import os
 import platform
 import shutil
 import sys
@@ -116,7 +117,7 @@ def test_the_report_shows_the_environment_of_each_run(swept):
     _, out, _ = swept
     page = (out / "report.html").read_text()
     env = runs_of(out)[-1]["environment"]
-    assert "<h2>Runs</h2>" in page and page.count("<td>local / 1</td>") == 2
+    assert "<h2>Runs</h2>" in page and page.count(f"<td>local / 1 x {os.cpu_count() or 1}</td>") == 2
     for value in (env["cpu"], env["python"], env["libraries"]["numpy"], env["libraries"]["numba"], "0.001"):
         assert value in page
     for plugin in env["plugins"]:

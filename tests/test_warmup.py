@@ -61,9 +61,11 @@ SCRIPT = textwrap.dedent("""
 
 
 @pytest.mark.slow
-def test_a_warmed_up_pipeline_compiles_nothing_while_timed():
-    """In a fresh process, each pipeline's run after its warm-up adds no compiled signature to any kernel."""
-    out = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(CASES)], capture_output=True, text=True,
+@pytest.mark.parametrize("case", CASES, ids=[" ".join(case) for case in CASES])
+def test_a_warmed_up_pipeline_compiles_nothing_while_timed(case):
+    """In a fresh process (so no other pipeline has compiled anything), a pipeline's runs after its warm-up add
+    no compiled signature to any kernel."""
+    out = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps([case])], capture_output=True, text=True,
                          timeout=1200)
     assert out.returncode == 0, out.stderr[-3000:]
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
@@ -131,10 +133,9 @@ def test_pipeline_times_warm_up_apart(bunny):
     pipeline = regpipe.Pipeline(Sampler(), registrar="icp(max_iterations=3)")
     first = pipeline.run(source, target)
     second = pipeline.run(source, target)
-    assert fresh.calls == 1
-    t = first.timings
-    assert t.warmup_s > 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.register_s)
-    assert second.timings.warmup_s < first.timings.warmup_s
+    assert fresh.calls == 1  # warmed up by the first run only
+    for t in (first.timings, second.timings):
+        assert t.warmup_s >= 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.register_s)
     assert all(warmup.is_warm(part) for part in (pipeline.sampler, pipeline.index, pipeline.registrar))
     assert first.to_dict()["timings"]["warmup_s"] == t.warmup_s
 

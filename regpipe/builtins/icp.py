@@ -277,7 +277,8 @@ class PointToPointICP:
 
         cloud = tiny_cloud()
         target = PointCloud(moved_points(cloud))
-        short = attrs.evolve(self, max_iterations=2, max_time_s=None)
+        # every pair kept whatever the user's bound, so the fit and the motion test run too
+        short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=None)
         short.register(cloud, target, RigidTransform.identity(), KDTreeIndex().build(target.points))
         # the tiny cloud took the serial passes; large ones take the parallel ones, with the same argument types
         moved = np.empty_like(cloud.points)

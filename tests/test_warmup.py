@@ -137,7 +137,7 @@ def test_pipeline_times_warm_up_apart(bunny):
     for t in (first.timings, second.timings):
         assert t.warmup_s >= 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.register_s)
     assert all(warmup.is_warm(part) for part in (pipeline.sampler, pipeline.index, pipeline.registrar))
-    assert first.to_dict()["timings"]["warmup_s"] == t.warmup_s
+    assert first.to_dict()["timings"]["warmup_s"] == first.timings.warmup_s
 
 
 def test_tiny_clouds_are_surfaces():

@@ -25,7 +25,7 @@ import numpy as np
 
 from regpipe.cloud import PointCloud
 
-_warm: set[tuple[type, str]] = set()
+_warm: set[tuple[type, str]] = set()  # see _key
 _lock = threading.Lock()  # Dask runs tasks in threads; warm each component once
 
 
@@ -36,7 +36,7 @@ def warm_up(*components: object) -> float:
         method = getattr(component, "warm_up", None)
         if not callable(method):
             continue
-        key = (type(component), repr(component))  # parameters may choose other kernels
+        key = _key(component)
         with _lock:
             if key in _warm:
                 continue
@@ -49,7 +49,17 @@ def is_warm(component: object) -> bool:
     """Whether :func:`warm_up` has already run for this component (or it needs none)."""
     if not callable(getattr(component, "warm_up", None)):
         return True
-    return (type(component), repr(component)) in _warm
+    return _key(component) in _warm
+
+
+def _key(component: object) -> tuple[type, str]:
+    """Type and parameters (their repr, as attrs writes it: they may choose other kernels).
+
+    A class without a repr of its own would give each instance a new key
+    (the default repr holds the address), so it is warmed once per type.
+    """
+    kind = type(component)
+    return kind, ("" if kind.__repr__ is object.__repr__ else repr(component))
 
 
 @cache

@@ -199,14 +199,37 @@ def test_timeout_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert status == {"slow": "timeout", "fast": "ok"}
 
 
+def test_warm_up_happens_before_the_time_limit_starts(testplugin_path, tmp_path, monkeypatch):
+    """A 2 s warm-up (a cold compile, say) under a 1 s task limit: every task still runs, and the
+    warm-up is counted apart."""
+    monkeypatch.syspath_prepend(str(testplugin_path))  # spawned workers start with the parent's sys.path
+    config = parse_config({
+        "bench": {"trials": 2, "time_limit_s": 1.0},
+        "problems": [{"name": "bunny", "dataset": "stanford-bunny", "rotation_deg": 5}],
+        "pipelines": {"slow": {"sampler": "slow-warm-up", "index": "kdtree", "registrar": "icp(max_iterations=3)"}},
+    })
+    executor = LocalExecutor(workers=1, time_limit_s=config.time_limit_s)
+    run_bench(config, tmp_path, executor, progress=False)
+    records = results_file.read(tmp_path / "results.jsonl")
+    assert [r["status"] for r in records] == ["ok", "ok"]
+    assert executor.warmup_s >= 2.0
+    assert all(r["timings"]["total_s"] < 1.0 for r in records)
+
+
 def test_dask_executor_gives_the_same_errors(config_file, tmp_path):
     pytest.importorskip("distributed")
     config = load_config(config_file)
     local, dask = tmp_path / "local", tmp_path / "dask"
-    run_bench(config, local, LocalExecutor(workers=2), progress=False)
-    run_bench(config, dask, DaskExecutor(None, workers=2), progress=False)  # a LocalCluster on 127.0.0.1
+    local_executor, dask_executor = LocalExecutor(workers=2), DaskExecutor(None, workers=2)
+    run_bench(config, local, local_executor, progress=False)
+    run_bench(config, dask, dask_executor, progress=False)  # a LocalCluster on 127.0.0.1
     a, b = by_key(results_file.read(local / "results.jsonl")), by_key(results_file.read(dask / "results.jsonl"))
     assert sorted(a) == sorted(b)
+    # Fresh worker processes warm up before their first timed task: locally at start-up, on Dask in the task
+    # (outside its limit), and the seconds are reported apart from the stages.
+    assert local_executor.warmup_s > 0
+    assert all(r["timings"]["warmup_s"] >= 0 for r in [*a.values(), *b.values()] if r["status"] == "ok")
+    assert any(r["timings"]["warmup_s"] > 0 for r in b.values())
     for key in a:
         assert a[key]["seed"] == b[key]["seed"]
         assert a[key]["rotation_error_deg"] == b[key]["rotation_error_deg"]

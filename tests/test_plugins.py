@@ -88,7 +88,7 @@ def test_autoload_can_be_disabled_and_plugins_chosen(testplugin_path, monkeypatc
     chosen = Registry()
     chosen.load_entry_points(autoload=False, allowed=["testplugin-good"])
     assert keys(chosen) - builtins() == {
-        ("sampler", "every-kth"), ("sampler", "not-a-sampler"), ("sampler", "wrong-output"), ("sampler", "crashes")}
+        ("sampler", "every-kth"), ("sampler", "not-a-sampler"), ("sampler", "wrong-output"), ("sampler", "crashes"), ("sampler", "slow-warm-up")}
 
 
 def test_unknown_component_lists_the_known_ones():

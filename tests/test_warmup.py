@@ -145,3 +145,15 @@ def test_tiny_clouds_are_surfaces():
     assert len(np.unique(cloud.points, axis=0)) == len(cloud)
     assert mesh.faces is not None and mesh.faces.max() < len(mesh)
     assert not cloud.points.flags.writeable  # the pipeline's clouds are read-only too
+
+
+def test_a_class_without_a_repr_is_warmed_once_per_type():
+    class Plain:  # the default repr holds the address: every instance would look new
+        calls = 0
+
+        def warm_up(self):
+            type(self).calls += 1
+
+    warmup.warm_up(Plain(), Plain())
+    warmup.warm_up(Plain())
+    assert Plain.calls == 1

@@ -35,6 +35,18 @@ class Crashes:
         raise ZeroDivisionError("a bug inside the plugin")
 
 
+class SlowWarmUp:
+    """Every 20th point, after a warm-up that takes 2 s (as a compiling component's first call would)."""
+
+    def sample(self, cloud, rng):
+        return cloud.select(np.arange(0, len(cloud), 20))
+
+    def warm_up(self):
+        import time
+
+        time.sleep(2.0)
+
+
 @regpipe.hookimpl
 def regpipe_components():
     return [
@@ -42,4 +54,5 @@ def regpipe_components():
         regpipe.Component("sampler", "not-a-sampler", NotASampler),
         regpipe.Component("sampler", "wrong-output", WrongOutput),
         regpipe.Component("sampler", "crashes", Crashes),
+        regpipe.Component("sampler", "slow-warm-up", SlowWarmUp),
     ]

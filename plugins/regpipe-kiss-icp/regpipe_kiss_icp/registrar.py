@@ -18,7 +18,7 @@ import numpy as np
 from kiss_icp.mapping import VoxelHashMap
 from kiss_icp.registration import Registration
 from kiss_icp.voxelization import voxel_down_sample
-from regpipe import PointCloud, RegistrationResult, RigidTransform
+from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
 from scipy.spatial import cKDTree
 
 _positive = attrs.validators.optional(attrs.validators.gt(0))
@@ -28,6 +28,22 @@ NOTES = (
     "max_iterations, and the per-iteration history are not available. Fitness and inlier rmse are measured "
     "by the adapter: source points whose nearest target point lies within max_correspondence_distance."
 )
+
+
+#: KISS-ICP indexes voxels with 32-bit integers; coordinates / voxel size must stay well inside them.
+MAX_VOXEL_INDEX = 2.0**30
+
+
+def _check_grid(voxel: float, source: PointCloud, target: PointCloud) -> None:
+    """Refuse a voxel size whose grid indices would overflow KISS-ICP's integers (it would crash the process)."""
+    reach = max(float(np.abs(source.points).max()), float(np.abs(target.points).max()))
+    if not voxel > 0:  # the default, 1% of the diagonal, of a target whose points all coincide
+        raise InputError("kiss-icp: the target spans no space (its diagonal is 0): give voxel_size, or other clouds")
+    if not (math.isfinite(voxel) and reach / (0.5 * voxel) < MAX_VOXEL_INDEX):
+        raise InputError(
+            f"kiss-icp: voxel_size {voxel:.3g} is too small for coordinates up to {reach:.3g}: its voxel indices "
+            f"would overflow KISS-ICP's 32-bit grid (use at least {reach / MAX_VOXEL_INDEX * 2:.3g})"
+        )
 
 
 @attrs.frozen
@@ -71,12 +87,26 @@ class KissICP:
         distance = 6.0 * voxel if self.max_correspondence_distance is None else self.max_correspondence_distance
         kernel = distance / 3.0 if self.kernel is None else self.kernel
 
+        _check_grid(voxel, source, target)
+        if voxel > target.diagonal:
+            raise InputError(f"kiss-icp: voxel_size {voxel:.3g} is larger than the whole target (diagonal "
+                             f"{target.diagonal:.3g}): nothing would be left to align")
+        for name, value in (("max_correspondence_distance", distance), ("kernel", kernel)):
+            if not math.isfinite(value * value):  # KISS-ICP squares them; an inf makes NaN poses and an abort
+                raise InputError(f"kiss-icp: {name} {value:.3g} is too large (its square overflows)")
+
         # kiss_icp's bindings refuse read-only arrays, and regpipe's are read-only.
         voxel_map = VoxelHashMap(
             voxel_size=voxel, max_distance=math.inf, max_points_per_voxel=self.max_points_per_voxel
         )
-        voxel_map.add_points(voxel_down_sample(np.array(target.points), 0.5 * voxel))
+        map_points = voxel_down_sample(np.array(target.points), 0.5 * voxel)
         scan = voxel_down_sample(voxel_down_sample(np.array(source.points), 0.5 * voxel), 1.5 * voxel)
+        if min(len(map_points), len(scan)) < 3:  # KISS-ICP aborts the process on what one voxel leaves
+            raise InputError(
+                f"kiss-icp: voxel_size {voxel:.3g} leaves {len(scan)} source and {len(map_points)} target points "
+                f"after voxelising; it must be well below the clouds' extent ({target.diagonal:.3g})"
+            )
+        voxel_map.add_points(map_points)
         registration = Registration(
             max_num_iterations=self.max_iterations,
             convergence_criterion=self.convergence_criterion,

@@ -142,3 +142,18 @@ def test_absurd_thread_count_is_refused():
 
 def test_registrar_keeps_the_contract():
     check_registrar("kiss-icp")  # regpipe.testing: exact copy recovered, degenerate clouds handled
+
+
+# parameters KISS-ICP would crash on ------------------------------------------
+@pytest.mark.parametrize("params, message", [
+    ("voxel_size=1e-200", "overflow KISS-ICP's 32-bit grid"),  # voxel indices past int32: SIGABRT before
+    ("voxel_size=1e300", "larger than the whole target"),  # one voxel: NaN pose, a Sophus abort on stdout
+    ("kernel=1e300", "kernel 1e+300 is too large"),
+    ("max_correspondence_distance=1e200", "max_correspondence_distance 1e+200 is too large"),
+])
+def test_parameters_that_would_crash_the_library_are_one_line_errors(params, message):
+    scans = ["dataset:stanford-bunny-scans/bun045", "dataset:stanford-bunny-scans/bun000"]
+    done = run_all({"run": cli("run", *scans, "--registrar", f"kiss-icp({params})", "--json")})["run"]
+    assert done.returncode == 2, (done.returncode, done.stderr[-500:])
+    assert done.stdout == ""  # nothing on stdout: --json output is never corrupted
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr

@@ -17,7 +17,7 @@ import math
 import attrs
 import numpy as np
 import small_gicp
-from regpipe import PointCloud, RegistrationResult, RigidTransform
+from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
 
 from regpipe_small_gicp._messages import caught_library_output
 from regpipe_small_gicp._threads import resolve, threads_field
@@ -88,6 +88,12 @@ class _SmallGICPRegistrar:
                 transform=initial, converged=False, iterations=iterations, fitness=fitness,
                 inlier_rmse=rmse, stop_reason="too-few-correspondences",
                 notes=f"{len(inliers)} source points have a target point within max_correspondence_distance. {NOTES}",
+            )
+        if int(found.num_inliers) < 3:  # e.g. no voxel of the map near the source: nothing moved it, nothing converged
+            return RegistrationResult(
+                transform=initial, converged=False, iterations=iterations, fitness=fitness, inlier_rmse=rmse,
+                stop_reason="too-few-correspondences",
+                notes=f"small_gicp paired {int(found.num_inliers)} source points. {NOTES}",
             )
         if found.converged:
             stop_reason = "small-motion"
@@ -169,6 +175,20 @@ class SmallGICPGeneralizedICP(_OnKdTree):
         small_gicp.estimate_covariances(source, None, self.num_neighbors, threads)
 
 
+#: small_gicp indexes voxels with 32-bit integers; coordinates / resolution must stay well inside them.
+MAX_VOXEL_INDEX = 2.0**30
+
+
+def _check_grid(resolution: float, points: np.ndarray) -> None:
+    """Refuse a voxel resolution whose integer voxel coordinates would overflow (the map would collapse)."""
+    reach = float(np.abs(points).max()) if len(points) else 0.0
+    if not (resolution > 0 and math.isfinite(resolution) and reach / resolution < MAX_VOXEL_INDEX):
+        raise InputError(
+            f"small-gicp-vgicp: voxel_resolution {resolution:.3g} is too small for coordinates up to {reach:.3g}: "
+            f"its voxel coordinates would overflow small_gicp's 32-bit grid (use at least {reach / MAX_VOXEL_INDEX:.3g})"
+        )
+
+
 @attrs.frozen
 class SmallGICPVoxelizedGICP(_SmallGICPRegistrar):
     """small_gicp's voxelized GICP (Koide et al. 2021): the target as a map of Gaussian voxels.
@@ -190,6 +210,7 @@ class SmallGICPVoxelizedGICP(_SmallGICPRegistrar):
         small_gicp.estimate_covariances(target, tree, self.num_neighbors, threads)
         small_gicp.estimate_covariances(source, None, self.num_neighbors, threads)
         resolution = 0.02 * diagonal if self.voxel_resolution is None else self.voxel_resolution
+        _check_grid(resolution, np.vstack([target.points()[:, :3], source.points()[:, :3]]))  # rows are x y z 1
         voxels = small_gicp.GaussianVoxelMap(resolution)
         voxels.insert(target)
         return small_gicp.align(

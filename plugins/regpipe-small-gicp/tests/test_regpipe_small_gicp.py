@@ -221,3 +221,19 @@ def test_small_gicps_own_warnings_go_to_notes_not_to_stderr(tmp_path):
     assert done.returncode == 0 and done.stderr == "", done.stderr
     notes = json.loads(done.stdout)["notes"]
     assert "small_gicp said: warning: target point cloud is too small. |target|=4" in notes
+
+
+def test_vgicp_far_apart_clouds_are_not_converged():
+    """No voxel of the map near the source: small_gicp pairs nothing and says 'converged'; the adapter does not."""
+    cloud = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 5))
+    far = cloud.transformed(RigidTransform.from_rotvec([0, 0, 0], [1e5, 0, 0]))
+    result = regpipe.create("registrar", "small-gicp-vgicp").register(cloud, far, RigidTransform.identity(), None)
+    assert result.stop_reason == "too-few-correspondences" and not result.converged
+    assert np.array_equal(result.transform.matrix, np.eye(4))
+
+
+def test_vgicp_voxels_too_fine_for_the_coordinates_are_refused():
+    cloud = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 5))
+    with pytest.raises(regpipe.InputError, match="overflow small_gicp's 32-bit grid"):
+        regpipe.create("registrar", "small-gicp-vgicp(voxel_resolution=1e-300)").register(
+            cloud, cloud, RigidTransform.identity(), None)

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -290,8 +292,10 @@ def cmd_bench(args) -> int:
     console = _console()
     console.print(table(rows))
     retried = f"{counts['retried']} retried, " if args.retry_failed else ""
+    changed = (f"{counts['changed']} rerun because their configuration changed (old records in "
+               f"results.stale.jsonl), " if counts.get("changed") else "")
     console.print(
-        f"{counts['ok']} ok, {counts['timeout']} timeouts, {counts['error']} errors, {retried}"
+        f"{counts['ok']} ok, {counts['timeout']} timeouts, {counts['error']} errors, {retried}{changed}"
         f"{counts['skipped']} already done; "
         f"results in {args.out}/results.jsonl, summary.csv, report.html, runs.jsonl"
     )
@@ -340,9 +344,27 @@ COMMANDS = {
 }
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that cleanups run (workers stopped, the run logged) as for Ctrl-C."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv, debug)
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str], debug: bool) -> int:
     try:
         args = _parser().parse_args(argv)
         return COMMANDS[args.command](args)
@@ -354,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0
+    except Terminated:
+        print("regpipe: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("regpipe: interrupted", file=sys.stderr)
         return 130

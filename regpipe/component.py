@@ -8,6 +8,7 @@ live in one place: the component's own code.
 from __future__ import annotations
 
 import inspect
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -103,6 +104,40 @@ def params_of(factory: Callable[..., Any]) -> tuple[Param, ...]:
     return tuple(params)
 
 
+#: The integers a parameter may hold: a C int64 / long, so none overflows on its way into compiled code.
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
+
+
+def _out_of_range(value: Any) -> str | None:
+    """Why ``value``, or a number inside it, cannot be handed to C code; None when it can.
+
+    Integers must fit in 64 bits and floats must be finite (NaN and inf make no
+    sense as a size, count or tolerance); lists, tuples and dicts are searched.
+    """
+    pending, seen = [value], set()
+    while pending:  # a loop, not recursion: a deeply nested list from Python must not overflow the stack
+        item = pending.pop()
+        if isinstance(item, int) and not isinstance(item, bool) and not INT_MIN <= item <= INT_MAX:
+            return f"{_shown(item)} does not fit in a 64-bit integer (-2**63 .. 2**63 - 1)"
+        if isinstance(item, float) and not math.isfinite(item):
+            return f"{item!r} is not a finite number"
+        if isinstance(item, (list, tuple, set, frozenset, Mapping)) and id(item) not in seen:
+            seen.add(id(item))
+            pending.extend([*item.keys(), *item.values()] if isinstance(item, Mapping) else item)
+    return None
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, except for huge integers (thousands of digits, which repr may even refuse)."""
+    if isinstance(value, int) and value.bit_length() > 128:
+        return f"an integer of {value.bit_length()} bits"
+    try:
+        text = repr(value)
+    except ValueError:  # a huge integer inside a list: Python limits int-to-text conversions
+        return f"a {type(value).__name__} holding an integer too long to print"
+    return text if len(text) <= 200 else f"{text[:200]}..."
+
+
 def _check_kind(instance, attribute, value) -> None:
     if value not in KINDS:
         raise ValueError(f"kind must be one of {sorted(KINDS)}, got {value!r}")
@@ -149,8 +184,13 @@ class Component:
                 value = given[param.name]
                 if not param.accepts(value):
                     raise SpecError(
-                        f"{label}: parameter {param.name!r} must be {param.type_name()}, got {value!r}"
+                        f"{label}: parameter {param.name!r} must be {param.type_name()}, got {_shown(value)}"
                     )
+                problem = _out_of_range(value)
+                if problem is not None:
+                    takes_none = param.annotation is not None and param.accepts(None)
+                    hint = " (None means no limit here)" if isinstance(value, float) and takes_none else ""
+                    raise SpecError(f"{label}: parameter {param.name!r}: {problem}{hint}")
                 values[param.name] = value
             elif param.required:
                 raise SpecError(f"{label}: parameter {param.name!r} is required; accepted parameters: {accepted}")

@@ -1,16 +1,21 @@
-"""Reading and writing clouds: PLY (ascii or binary, via plyfile), XYZ/CSV text, .npy."""
+"""Reading and writing clouds: PLY (ascii or binary, via plyfile), XYZ/CSV text, .npy; every write is atomic."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import plyfile
 
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, one_line
+from regpipe.files import atomic_write
 
 TEXT_SUFFIXES = {".xyz", ".txt", ".csv", ".pts", ".asc"}
 SUFFIXES = {".ply", ".npy", *TEXT_SUFFIXES}
@@ -48,17 +53,24 @@ _PLY_SIZES = {
     "i1": 1, "u1": 1, "b1": 1, "i2": 2, "u2": 2, "i4": 4, "u4": 4, "f4": 4, "f8": 8,
 }
 _HEADER_LIMIT = 1 << 16
+_END_HEADER = re.compile(rb"[\r\n]end_header(\r\n|\r|\n)")  # the line plyfile stops at, exactly
 
 
 def _check_ply_size(path: Path) -> None:
-    """Refuse a header that promises more data than the file can hold, before anything is allocated."""
+    """Refuse a header that promises more data than the file can hold, before anything is allocated.
+
+    Also refuse one with no ``end_header`` line in its first 64 KiB: plyfile reads a
+    header byte by byte, so gigabytes of header garbage would take it minutes.
+    """
     size = path.stat().st_size
     with open(path, "rb") as stream:
         head = stream.read(_HEADER_LIMIT)
-    end = head.find(b"end_header")
-    if not head.startswith(b"ply") or end < 0:
-        return  # not for this check to judge: plyfile reports what is wrong
-    body = size - (head.index(b"\n", end) + 1 if b"\n" in head[end:] else end + len(b"end_header"))
+    found = _END_HEADER.search(head)
+    if head.startswith(b"ply") and found is None and len(head) == _HEADER_LIMIT:
+        raise InputError(f"{path}: PLY header has no end_header line in its first {_HEADER_LIMIT:,} bytes")
+    if not head.startswith(b"ply") or found is None:
+        return  # not for this check to judge: plyfile reports what is wrong (quickly: the file is short)
+    end, body = found.start() + 1, size - found.end()
     binary, needed, record, count = False, 0, 0, 0
     for line in head[:end].decode("ascii", errors="replace").splitlines():
         words = line.split()
@@ -123,7 +135,13 @@ def _read_ply(path: Path) -> PointCloud:
     return _checked(path, points, normals, faces)
 
 
+#: Longest line of a text cloud, in bytes: a point takes a few dozen; this bounds what reading one line costs.
+MAX_LINE = 1 << 16
+_CHUNK = 1 << 20
+
+
 def _read_text(path: Path) -> PointCloud:
+    _check_line_lengths(path)
     with open(path, encoding="utf-8-sig", errors="strict") as stream:  # -sig: skip a byte-order mark
         first, second = stream.readline(), stream.readline()
     pts = path.suffix.lower() == ".pts"
@@ -151,6 +169,21 @@ def _read_text(path: Path) -> PointCloud:
             raise InputError(f"{path}: expected at least 3 columns (x y z), got {data.shape[1]}")
         data = data[:, :3]
     return _from_columns(data, path)
+
+
+def _check_line_lengths(path: Path) -> None:
+    """Refuse a line longer than MAX_LINE before anything reads lines whole (a 3 GB one-line file would be read
+    into memory); a chunk at a time, lines ending as in text mode (LF, CRLF or CR)."""
+    with open(path, "rb") as stream:
+        before, tail = 0, b""  # lines finished before ``tail``: the last one read, perhaps unfinished
+        while chunk := stream.read(_CHUNK):
+            lines = (tail + chunk).splitlines(keepends=True)
+            if max(map(len, lines)) > MAX_LINE:  # rare: only then look line by line, without the line ends
+                for number, line in enumerate(lines, before + 1):
+                    if len(line.rstrip(b"\r\n")) > MAX_LINE:
+                        raise InputError(f"{path}:{number}: line longer than {MAX_LINE:,} bytes (a text cloud "
+                                         "holds one point per line)")
+            before, tail = before + len(lines) - 1, lines[-1]
 
 
 def _is_number(text: str) -> bool:
@@ -195,8 +228,20 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, binary: bool = True
         face = np.empty(len(cloud.faces), dtype=[("vertex_indices", "i4", (3,))])
         face["vertex_indices"] = cloud.faces
         elements.append(plyfile.PlyElement.describe(face, "face"))
+    ply = plyfile.PlyData(elements, text=not binary, comments=["written by regpipe"])
+    with _writing(path) as stream:
+        ply.write(stream)
+
+
+@contextlib.contextmanager
+def _writing(path: Path) -> Iterator[IO[bytes]]:
+    """A binary stream that replaces ``path`` once complete: a failed write (a full disk) leaves the old file.
+
+    That matters when the output is the input: an in-place write would truncate the only copy first.
+    """
     try:
-        plyfile.PlyData(elements, text=not binary, comments=["written by regpipe"]).write(str(path))
+        with atomic_write(path, "wb") as stream:
+            yield stream
     except OSError as exc:
         raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
@@ -216,15 +261,20 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud) -> None:
     if suffix not in SUFFIXES:
         raise InputError(f"{path}: unknown cloud format {suffix or '(no suffix)'!r}; known: {', '.join(sorted(SUFFIXES))}")
     columns = cloud.points if cloud.normals is None or suffix == ".pts" else np.hstack([cloud.points, cloud.normals])
-    try:
+    with _writing(path) as stream:
         if suffix == ".npy":
-            np.save(path, columns, allow_pickle=False)
+            _write_npy(stream, columns)
         elif suffix == ".csv":
             header = "x,y,z" + (",nx,ny,nz" if columns.shape[1] == 6 else "")
-            np.savetxt(path, columns, fmt="%.17g", delimiter=",", header=header, comments="")
+            np.savetxt(stream, columns, fmt="%.17g", delimiter=",", header=header, comments="")
         elif suffix == ".pts":
-            np.savetxt(path, columns, fmt="%.17g", header=str(len(columns)), comments="")
+            np.savetxt(stream, columns, fmt="%.17g", header=str(len(columns)), comments="")
         else:
-            np.savetxt(path, columns, fmt="%.17g")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            np.savetxt(stream, columns, fmt="%.17g")
+
+
+def _write_npy(stream: IO[bytes], columns: np.ndarray) -> None:
+    """What np.save writes, but through ``stream.write``: np.save's ``tofile`` loses the errno of a full disk."""
+    array = np.ascontiguousarray(columns)
+    np.lib.format.write_array_header_1_0(stream, np.lib.format.header_data_from_array_1_0(array))
+    stream.write(array.data)

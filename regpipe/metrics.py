@@ -10,9 +10,13 @@ its lever arm would make the plain translation part look large).
 
 from __future__ import annotations
 
+import math
+
 import attrs
 import numpy as np
 
+from regpipe.cloud import MAX_COORDINATE
+from regpipe.errors import InputError
 from regpipe.transform import RigidTransform
 
 
@@ -20,14 +24,35 @@ from regpipe.transform import RigidTransform
 class PoseError:
     rotation_deg: float
     translation: float
-    translation_rel: float  # translation / reference length (target diagonal)
+    translation_rel: float  # translation / reference length (target diagonal); inf when that length is 0
 
 
 def pose_error(
     estimate: RigidTransform, truth: RigidTransform, reference_length: float, centre=(0.0, 0.0, 0.0)
 ) -> PoseError:
-    rotation_deg = (estimate @ truth.inverse()).angle_deg
     centre = np.asarray(centre, dtype=np.float64)
-    translation = float(np.linalg.norm(estimate.apply(centre) - truth.apply(centre)))
-    relative = translation / reference_length if reference_length > 0 else float("inf")
+    expected = _truth_position(truth, centre)
+    # from the rotation blocks alone: composing the translations could overflow for a wild estimate
+    rotation_deg = RigidTransform.from_rotation_translation(estimate.rotation @ truth.rotation.T).angle_deg
+    with np.errstate(over="ignore", invalid="ignore"):  # an estimate near the float limit: inf, never a warning
+        offset = (estimate.apply(centre) - expected).tolist()
+    translation = math.hypot(*offset)  # no overflow in squaring, unlike the norm of the vector
+    relative = translation / reference_length if reference_length > 0 else math.inf
     return PoseError(rotation_deg, translation, relative)
+
+
+def _truth_position(truth: RigidTransform, centre: np.ndarray) -> np.ndarray:
+    """Where ``truth`` puts ``centre``, refusing a truth that puts it where no target can lie.
+
+    Clouds stay within +-MAX_COORDINATE, so such a truth maps the source onto no
+    target at all: it is the wrong file (or in other units), and errors against
+    it would overflow.
+    """
+    expected = truth.apply(centre)
+    reach = float(np.abs(expected).max())
+    if not reach <= MAX_COORDINATE:
+        raise InputError(
+            f"ground truth: moves the source centroid to {reach:.3g} from the origin, beyond the "
+            f"+-{MAX_COORDINATE:g} where clouds lie; it cannot map this source onto a target (wrong file or units?)"
+        )
+    return expected

@@ -9,7 +9,7 @@ import attrs
 import numpy as np
 
 from regpipe.cloud import PointCloud
-from regpipe.errors import InputError, PluginError
+from regpipe.errors import InputError, PluginError, one_line
 from regpipe.metrics import PoseError, pose_error
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
@@ -158,11 +158,7 @@ class Pipeline:
         t2 = time.perf_counter()
         result = self.registrar.register(sampled_source, sampled_target, initial, index)
         t3 = time.perf_counter()
-        if not isinstance(result, RegistrationResult):
-            raise PluginError(
-                f"registrar {type(self.registrar).__name__} returned a {type(result).__name__}, "
-                "not a RegistrationResult"
-            )
+        _check_result(self.registrar, result)
         error = history_errors = None
         if ground_truth is not None:
             scale, centre = target.diagonal, source.points.mean(axis=0)
@@ -176,6 +172,28 @@ class Pipeline:
             error=error,
             history_errors=history_errors,
         )
+
+
+def _check_result(registrar: Registrar, result: Any) -> None:
+    """Re-check what a registrar returned; a PluginError naming it (its plugin's bug, not the user's input).
+
+    RegistrationResult and RigidTransform validate when made, but plugin code
+    can get around that (``object.__setattr__`` on the frozen instances,
+    ``object.__new__``), and a scaled or NaN transform would then be reported
+    as an estimate: so the validators run again on the values as they are now.
+    """
+    cls = type(registrar)
+    if not isinstance(result, RegistrationResult):
+        raise PluginError(f"registrar {cls.__name__} returned a {type(result).__name__}, not a RegistrationResult")
+    where = "result"
+    try:
+        for i, item in enumerate((result, *result.history)):
+            where = "result" if i == 0 else f"history[{i - 1}]"
+            attrs.validate(item)  # fitness in [0, 1], rmse finite >= 0, the types
+            RigidTransform(item.transform.matrix)  # finite and rigid, on the matrix as it is stored
+    except (InputError, TypeError, ValueError, AttributeError) as exc:
+        raise PluginError(f"registrar {cls.__name__} (from {cls.__module__}) returned an invalid {where}: "
+                          f"{one_line(exc)}; this is a bug in its plugin") from None
 
 
 def _checked_sample(sampler: Sampler, cloud: PointCloud, rng: np.random.Generator, role: str) -> PointCloud:

@@ -5,12 +5,21 @@ a plugin, regpipe's own built-ins included.  Set ``REGPIPE_DISABLE_PLUGIN_AUTOLO
 to load only regpipe's built-ins, plus the plugins named in ``REGPIPE_PLUGINS``
 (comma separated entry-point names).  A plugin that fails to import or whose
 hook raises is recorded as broken and the others load as usual.
+
+Plugin code (imports, hooks, factories) runs through :func:`_call_plugin`: any
+BaseException it raises, SystemExit included, is the plugin's failure, not the
+end of the command, and what it prints goes to stderr so ``--json`` output
+stays parseable.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+import signal
+import sys
+import threading
 from collections.abc import Iterable
 from importlib import metadata
 from typing import Any
@@ -75,9 +84,8 @@ class Registry:
             if not autoload and _dist_name(ep) != _OWN_DISTRIBUTION and ep.name not in allowed:
                 pm.set_blocked(ep.name)
                 continue
-            try:
-                pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP, name=ep.name)
-            except Exception as exc:  # any failure of third-party code is reported, not raised
+            _, exc = _call_plugin(pm.load_setuptools_entrypoints, ENTRY_POINT_GROUP, name=ep.name)
+            if exc is not None:  # any failure of third-party code is reported, not raised
                 self.broken.append(BrokenPlugin(ep.name, _dist_name(ep), _dist_version(ep), one_line(exc, with_type=True)))
                 if pm.get_plugin(ep.name) is not None:
                     pm.unregister(name=ep.name)
@@ -85,9 +93,8 @@ class Registry:
 
     def register_plugin(self, plugin: object, name: str) -> None:
         """Register a plugin object directly (no entry point), e.g. from a script."""
-        try:
-            self.plugin_manager.register(plugin, name=name)
-        except Exception as exc:
+        _, exc = _call_plugin(self.plugin_manager.register, plugin, name=name)  # reads the plugin's attributes
+        if exc is not None:
             raise PluginError(f"plugin {name!r} cannot be registered: {one_line(exc, with_type=True)}") from None
         self._collect(only=name)
 
@@ -100,13 +107,12 @@ class Registry:
             dist = dists.get(id(impl.plugin))
             dist_name = dist.project_name if dist is not None else None
             version = dist.version if dist is not None else None
-            try:
-                components = impl.function()
-                if not isinstance(components, (list, tuple)) or not all(
-                    isinstance(c, Component) for c in components
-                ):
-                    raise PluginError("regpipe_components() must return a list of regpipe.Component")
-            except Exception as exc:
+            components, exc = _call_plugin(impl.function)
+            if exc is None and not (
+                isinstance(components, (list, tuple)) and all(isinstance(c, Component) for c in components)
+            ):
+                exc = PluginError("regpipe_components() must return a list of regpipe.Component")
+            if exc is not None:
                 self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, one_line(exc, with_type=True)))
                 continue
             for component in components:
@@ -135,9 +141,8 @@ class Registry:
             for impl in self.plugin_manager.hook.regpipe_check.get_hookimpls():
                 if impl.plugin_name != plugin:
                     continue
-                try:
-                    impl.function()
-                except Exception as exc:
+                _, exc = _call_plugin(impl.function)
+                if exc is not None:
                     error = one_line(exc, with_type=True)
                     self._checked[plugin] = error
                     mine = [p for p in self._provided.values() if p.plugin == plugin]
@@ -185,11 +190,10 @@ class Registry:
         error = self.check(provided.plugin)
         if error is not None:
             raise PluginError(f"{label} cannot be used: its plugin {provided.plugin!r} is broken ({error})")
-        try:
-            instance = component.factory(**values)
-        except (RegpipeError, TypeError, ValueError) as exc:  # the component's own parameter checks
+        instance, exc = _call_plugin(component.factory, **values)
+        if isinstance(exc, (RegpipeError, TypeError, ValueError)):  # the component's own parameter checks
             raise SpecError(f"{prefix}{label}: {exc}") from None
-        except Exception as exc:
+        if exc is not None:
             raise PluginError(f"{label} of plugin {provided.plugin!r} failed to construct: {one_line(exc, with_type=True)}") from None
         protocol = KINDS[kind]
         if not isinstance(instance, protocol):
@@ -209,6 +213,55 @@ class Registry:
             f"{where or kind}: expected a {kind} spec or an object with the {KINDS[kind].__name__} "
             f"methods, got {type(spec_or_object).__name__}"
         )
+
+
+class _SigintWatch:
+    """Notes whether a real SIGINT (the user's Ctrl-C) arrives while plugin code runs.
+
+    The handler in place is kept and called, so Ctrl-C still raises where it
+    did; only the note is added.  Signals reach the main thread alone: in any
+    other thread, or when SIGINT is ignored or left to the OS, nothing is
+    installed and no KeyboardInterrupt can come from the user.
+    """
+
+    def __init__(self) -> None:
+        self.received = False
+        self._previous = None
+
+    def __enter__(self) -> _SigintWatch:
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.getsignal(signal.SIGINT)
+            if callable(previous):
+                self._previous = previous
+                signal.signal(signal.SIGINT, self._note)
+        return self
+
+    def _note(self, signum, frame) -> None:
+        self.received = True
+        self._previous(signum, frame)
+
+    def __exit__(self, *exc_info) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def _call_plugin(function, *args, **kwargs) -> tuple[Any, BaseException | None]:
+    """``(function(...), None)``, or ``(None, exc)`` for anything plugin code raised.
+
+    BaseException, not Exception: a plugin's SystemExit or GeneratorExit must
+    not end the command.  The one exception that propagates is the user's
+    Ctrl-C, told apart by a real SIGINT arriving meanwhile; a KeyboardInterrupt
+    raised with no SIGINT is the plugin's own doing and counts as its failure.
+    The plugin's prints go to stderr: stdout may be ``--json`` output.
+    """
+    with _SigintWatch() as watch:
+        try:
+            with contextlib.redirect_stdout(sys.stderr):
+                return function(*args, **kwargs), None
+        except BaseException as exc:
+            if watch.received and isinstance(exc, KeyboardInterrupt):
+                raise
+            return None, exc
 
 
 def _dist_name(ep: metadata.EntryPoint) -> str | None:

@@ -10,7 +10,9 @@ Three spellings, one meaning::
 from __future__ import annotations
 
 import ast
+import io
 import re
+import tokenize
 from collections.abc import Mapping
 from typing import Any
 
@@ -50,6 +52,29 @@ def _literal(node: ast.expr, key: str, text: str) -> Any:
         ) from None
 
 
+def _one_call(args: str, text: str) -> ast.Call:
+    """``args`` parsed as the argument list of exactly one call.
+
+    The pattern's greedy ``(...)`` also matches ``random(n=10)(ratio=0.5)``,
+    ``f(n=1).x(y=2)`` or a trailing ``# comment``: parsed as they stand, a later
+    call or a comment would silently replace or drop parameters, so anything
+    but the one call ``f(...)`` is refused.
+    """
+    source = f"f({args})"
+    try:
+        call = ast.parse(source, mode="eval").body
+        tokens = tokenize.generate_tokens(io.StringIO(source).readline)
+        commented = any(token.type == tokenize.COMMENT for token in tokens)
+    except (SyntaxError, ValueError, RecursionError, MemoryError, tokenize.TokenError):  # RecursionError: "n=-----...5"
+        raise SpecError(f"spec {text!r}: cannot parse the parameters; expected key=value, ...") from None
+    if commented or not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id == "f"):
+        raise SpecError(
+            f"spec {text!r}: expected NAME or NAME(key=value, ...): one parameter list, "
+            "no chained calls, attributes, subscripts or comments"
+        )
+    return call
+
+
 def _parse_text(text: str) -> ComponentSpec:
     if len(text) > MAX_SPEC_LENGTH:
         raise SpecError(f"spec {text[:40]!r}...: {len(text)} characters, more than the {MAX_SPEC_LENGTH} allowed")
@@ -59,11 +84,8 @@ def _parse_text(text: str) -> ComponentSpec:
     name, args = match["name"], match["args"]
     if args is None or not args.strip():
         return ComponentSpec(name)
-    try:
-        call = ast.parse(f"f({args})", mode="eval").body
-    except (SyntaxError, ValueError, RecursionError, MemoryError):  # RecursionError: "n=-----...5"
-        raise SpecError(f"spec {text!r}: cannot parse the parameters; expected key=value, ...") from None
-    if not isinstance(call, ast.Call) or call.args or any(k.arg is None for k in call.keywords):
+    call = _one_call(args, text)
+    if call.args or any(k.arg is None for k in call.keywords):
         raise SpecError(f"spec {text!r}: parameters must be given as key=value")
     params = {}
     for keyword in call.keywords:

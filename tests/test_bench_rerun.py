@@ -224,18 +224,18 @@ def test_a_crash_between_archive_and_live_file_archives_each_line_once(tmp_path,
     live = tmp_path / "results.jsonl"
     write_records(live, [record(config, 0, "timeout"), record(config, 1, "error")])
     before = live.read_bytes()
-    real = results_file.write_atomically
+    real = results_file.write_bytes_atomically
 
     def crash_on_live_file(path, data, mode=0o644):
         if path.name == results_file.RESULTS:
             raise OSError(28, "No space left on device", str(path))
         real(path, data, mode)
 
-    monkeypatch.setattr(results_file, "write_atomically", crash_on_live_file)
+    monkeypatch.setattr(results_file, "write_bytes_atomically", crash_on_live_file)
     with pytest.raises(OSError):
         run_bench(config, tmp_path, Fake(), progress=False, retry_failed=True)
     assert live.read_bytes() == before and runs_of(tmp_path)[-1]["outcome"].startswith("error: OSError")
-    monkeypatch.setattr(results_file, "write_atomically", real)
+    monkeypatch.setattr(results_file, "write_bytes_atomically", real)
     run_bench(config, tmp_path, Fake(), progress=False, retry_failed=True)
     assert (tmp_path / "results.retried.jsonl").read_bytes() == before
     assert sorted(keys_of(live)) == [("p", "a", 0), ("p", "a", 1)]

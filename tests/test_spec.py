@@ -48,6 +48,8 @@ def test_mapping_and_round_trip():
         ("random(n=" + "-" * 5000 + "5)", "cannot parse"),
         ("random(n=" + "-" * 100_000 + "5)", "more than the 10000 allowed"),
         ("random(n=" + "[" * 3000 + "]" * 3000 + ")", "cannot parse|not a Python literal"),
+        ("random(n=10)(ratio=0.5)", "one parameter list, no chained calls"),  # once ran ratio=0.5 alone
+        ("random(n=10) # (ratio=0.5)", "one parameter list, no chained calls, attributes, subscripts or comments"),
     ],
 )
 def test_bad_specs(value, message):

@@ -38,22 +38,27 @@ def _worker(conn, warm: str, threads: int) -> None:
     # Start-up first: a share of the cores, imports, then every pipeline of the sweep warmed up (compiled), so
     # none of it counts against a task's limit and a task killed for its limit leaves the compiled cache for
     # the next. Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
+    import signal
+
     import numba
 
+    # Ctrl-C reaches the whole process group: the parent stops the workers and says so, once; a worker
+    # whose parent is gone (SIGTERM, a kill) finds its pipe closed and leaves without a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ["OMP_NUM_THREADS"] = str(threads)  # OpenMP libraries (Open3D) read it when they start
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     from regpipe.registry import default_registry
 
     default_registry()
     seconds = sum(warm_up(data) for data in json.loads(warm))
-    conn.send_bytes(json.dumps({"warmup_s": seconds}).encode("utf-8"))
-    while True:
-        try:
+    try:
+        conn.send_bytes(json.dumps({"warmup_s": seconds}).encode("utf-8"))
+        while True:
             message = conn.recv_bytes()
-        except (EOFError, OSError):
-            return
-        record = run_task(json.loads(message))
-        conn.send_bytes(json.dumps(record).encode("utf-8"))
+            record = run_task(json.loads(message))
+            conn.send_bytes(json.dumps(record).encode("utf-8"))
+    except (EOFError, OSError):  # the parent closed the pipe, or is gone
+        return
 
 
 class _Slot:
@@ -184,22 +189,51 @@ def _run_json(message: str, time_limit_s: float) -> str:
 
 
 def _check_address(address: str) -> None:
-    """Refuse a malformed scheduler address now: Client would raise a bare ValueError only when the sweep starts."""
-    from distributed.comm import get_address_host_port, parse_address
-    from distributed.comm.registry import get_backend
+    """Refuse a malformed or unusable scheduler address now: Client would fail only when the sweep starts.
 
+    Well-formed addresses can still be unusable from here, and Client says so
+    with a bare TypeError or FutureWarning: tls:// without certificates (regpipe
+    has no options for them: they come from the Dask configuration alone), an
+    inproc:// scheduler outside this process, a protocol Dask has removed (ucx).
+    """
+    import warnings
+
+    from distributed.comm import get_address_host_port, parse_address
+    from distributed.comm.inproc import global_manager
+    from distributed.comm.registry import get_backend
+    from distributed.security import Security
+
+    unusable = None
     try:
         if not address.strip():
             raise ValueError("empty address")
-        scheme, _ = parse_address(address)
-        get_backend(scheme)
+        scheme, location = parse_address(address)
+        backend = get_backend(scheme)
         if scheme in ("tcp", "tls", "ws", "wss"):  # host:port schemes; the port must be a real one
             _, port = get_address_host_port(address if "://" in address else f"tcp://{address}")
             if not 0 < port < 65536:
                 raise ValueError(f"port {port} is not in 1..65535")
+        if scheme == "tls" and Security().get_connection_args("client")["ssl_context"] is None:
+            unusable = ("tls:// needs TLS certificates and the Dask configuration names none "
+                        "(distributed.comm.tls.ca-file, .client.cert, .client.key)")
+        elif scheme == "inproc":
+            try:
+                listening = global_manager.get_listener_for(location) is not None
+            except ValueError:  # the address of another process (or malformed): not reachable from here
+                listening = False
+            if not listening:
+                unusable = "inproc:// reaches only a scheduler inside this same process, and none listens there"
+        elif scheme not in ("tcp", "tls", "ws", "wss", "inproc"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the removed ucx backend warns, then raises the same text
+                backend.get_address_host(location)
     except ValueError as exc:
         raise SpecError(f"--scheduler {address!r}: not a Dask scheduler address ({one_line(exc)}); "
                         f"expected e.g. tcp://HOST:8786") from None
+    except (OSError, TypeError, Warning, ImportError, RuntimeError) as exc:  # OSError: unreadable TLS files
+        unusable = f"this address cannot be used ({one_line(exc)})"
+    if unusable is not None:
+        raise SpecError(f"--scheduler {address!r}: {unusable}; use e.g. tcp://HOST:8786")
 
 
 class DaskExecutor:

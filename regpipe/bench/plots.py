@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from regpipe.bench.summary import groups
+from regpipe.files import atomic_write
 
 
 def _pyplot():
@@ -17,6 +18,16 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(fig, path: Path) -> Path:
+    """Write ``fig`` as a PNG that replaces ``path`` whole (a failed write leaves the old picture); close it."""
+    try:
+        with atomic_write(path, "wb") as stream:
+            fig.savefig(stream, format="png", dpi=110)
+    finally:
+        _pyplot().close(fig)
+    return path
 
 
 def slug(text: str) -> str:
@@ -65,10 +76,7 @@ def convergence(records: list[dict], problem: str, out: Path, thresholds: tuple[
     if axes[0, 1].get_legend_handles_labels()[0]:  # no finished trial, no line: a legend would only warn
         axes[0, 1].legend(fontsize="small")
     fig.suptitle(f"{problem}: median error over trials (dots: time to accuracy; dashed: success threshold)")
-    path = out / f"convergence_{slug(problem)}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"convergence_{slug(problem)}.png")
 
 
 def success_by_angle(records: list[dict], out: Path, bins: int = 6) -> Path | None:
@@ -93,10 +101,7 @@ def success_by_angle(records: list[dict], out: Path, bins: int = 6) -> Path | No
     ax.set_ylim(-0.05, 1.05)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small")
-    path = out / "success_by_angle.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "success_by_angle.png")
 
 
 def stage_times(rows: list[dict], out: Path) -> Path | None:
@@ -116,7 +121,4 @@ def stage_times(rows: list[dict], out: Path) -> Path | None:
     ax.set_xticks(x, [f"{r['problem']}\n{r['pipeline']}" for r in rows], rotation=60, ha="right", fontsize="small")
     ax.set_ylabel("median time [s]")
     ax.legend()
-    path = out / "stage_times.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "stage_times.png")

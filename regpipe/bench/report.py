@@ -10,6 +10,7 @@ from regpipe.bench import plots, results
 from regpipe.bench.config import load_config
 from regpipe.bench.summary import COLUMNS, RUN_COLUMNS, run_rows, summarise, write_csv
 from regpipe.errors import InputError
+from regpipe.files import write_bytes_atomically
 
 DEFAULT_THRESHOLDS = (1.0, 0.01)
 
@@ -22,7 +23,7 @@ def build_report(out: Path) -> list[dict]:
     records = results.read(path)
     thresholds = DEFAULT_THRESHOLDS
     config_text = ""
-    if (out / "config.toml").exists():
+    if results.regular_file(out / "config.toml"):  # a FIFO there would hang the report
         # shown as it is; undecodable bytes must not cost the report (load_config below says what is wrong)
         config_text = (out / "config.toml").read_bytes().decode("utf-8", errors="replace")
         try:
@@ -36,7 +37,7 @@ def build_report(out: Path) -> list[dict]:
     images += [p for p in (plots.success_by_angle(records, out), plots.stage_times(rows, out)) if p is not None]
     runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
     page = _page(rows, images, config_text, len(records), _runs_section(runs))
-    (out / "report.html").write_text(page, encoding="utf-8")
+    write_bytes_atomically(out / "report.html", page.encode("utf-8"))  # a failed write leaves the old page
     return rows
 
 

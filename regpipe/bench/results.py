@@ -12,16 +12,17 @@ import json
 import os
 import stat
 import sys
-import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import attrs
 
 from regpipe.errors import InputError
+from regpipe.files import write_bytes_atomically
 
 RESULTS = "results.jsonl"
 RETRIED = "results.retried.jsonl"  # records replaced by --retry-failed, kept verbatim
+STALE = "results.stale.jsonl"  # records of an earlier configuration of their task, kept verbatim
 RUNS = "runs.jsonl"
 FAILED = ("timeout", "error")
 COUNTS = ("ok", "error", "timeout", "skipped", "retried")  # what one invocation did, in runs.jsonl
@@ -33,9 +34,31 @@ def key(record: dict) -> Key:
     return (record["problem"], record["pipeline"], record["trial"])
 
 
+def regular_file(path: Path) -> bool:
+    """Whether ``path`` exists; an InputError if it is there but not a regular file.
+
+    A FIFO would block a read forever and a link to /dev/zero never end it, so
+    the files of a results folder are read only when they are regular files.
+    """
+    try:
+        mode = path.stat().st_mode  # stat, unlike open, never blocks on a FIFO
+    except FileNotFoundError:
+        return False
+    if stat.S_ISREG(mode):
+        return True
+    kind = next((name for test, name in _KINDS if test(mode)), "not a file")
+    if path.is_symlink():
+        kind = f"a link to {kind} ({os.path.realpath(path)})"
+    raise InputError(f"{path}: not a regular file but {kind}; a results folder's files must be regular files")
+
+
+_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a directory"))
+
+
 def repair(path: Path) -> None:
     """Cut an unterminated last line (a write cut short by a kill)."""
-    if not path.exists() or path.stat().st_size == 0:
+    if not regular_file(path) or path.stat().st_size == 0:
         return
     with open(path, "rb+") as stream:
         data = stream.read()
@@ -50,6 +73,7 @@ def read(path: Path) -> list[dict]:
     A task recorded twice (a folder from before --retry-failed, or edited by hand) counts once:
     its last line wins, as it is the latest run of that task.
     """
+    regular_file(path)  # a missing file holds no records; a FIFO or a device is refused
     latest: dict[Key, dict] = {}
     for _, record in _entries(path):
         latest[key(record)] = record
@@ -180,10 +204,11 @@ class Appender:
         self.close()
 
 
-# --retry-failed ----------------------------------------------------------------
-def set_aside(path: Path, keys: Iterable[Key]) -> int:
-    """Move every line of ``keys``, and every line a later one of its task supersedes, from ``path`` to RETRIED.
+# --retry-failed, changed configurations ------------------------------------------
+def set_aside(path: Path, keys: Iterable[Key], archive: str = RETRIED, *, superseded: bool = True) -> int:
+    """Move every line of ``keys`` from ``path`` to ``archive`` (a file name beside it).
 
+    With ``superseded`` (--retry-failed), also every line a later one of its task supersedes.
     The archive is written (atomically) before the live file is: a crash in between leaves
     those lines in both files, never in neither, and the next try archives each line once.
     Returns the number of lines moved.
@@ -191,48 +216,19 @@ def set_aside(path: Path, keys: Iterable[Key]) -> int:
     keys = set(keys)
     entries = [(raw, key(record)) for raw, record in _entries(path)]
     last = {k: i for i, (_, k) in enumerate(entries)}
-    keep = [raw for i, (raw, k) in enumerate(entries) if k not in keys and last[k] == i]
-    move = [raw for i, (raw, k) in enumerate(entries) if k in keys or last[k] != i]
+    moves = [k in keys or (superseded and last[k] != i) for i, (_, k) in enumerate(entries)]
+    keep = [raw for (raw, _), moved in zip(entries, moves) if not moved]
+    move = [raw for (raw, _), moved in zip(entries, moves) if moved]
     if move:
         mode = stat.S_IMODE(path.stat().st_mode)
-        archive = path.with_name(RETRIED)
-        old = archive.read_bytes() if archive.exists() else b""
+        kept = path.with_name(archive)
+        old = kept.read_bytes() if regular_file(kept) else b""  # regular_file: a FIFO there must not hang us
         if old and not old.endswith(b"\n"):
             old += b"\n"
         seen = set(old.splitlines(keepends=True))
-        write_atomically(archive, old + b"".join(raw for raw in move if raw not in seen), mode)
-        write_atomically(path, b"".join(keep), mode)
+        write_bytes_atomically(kept, old + b"".join(raw for raw in move if raw not in seen), mode)
+        write_bytes_atomically(path, b"".join(keep), mode)
     return len(move)
-
-
-def write_atomically(path: Path, data: bytes, mode: int = 0o644) -> None:
-    """Replace ``path`` by ``data`` so that a crash leaves the old file or the new one, whole."""
-    fd, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # same folder: same disk
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.chmod(temp, mode)  # mkstemp makes it 0600
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
-    _sync_folder(path.parent)
-
-
-def _sync_folder(folder: Path) -> None:
-    """Make a rename durable (POSIX); where folders cannot be opened (Windows) there is nothing to do."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # runs.jsonl ------------------------------------------------------------------------
@@ -252,7 +248,7 @@ def add_run(path: Path, run: dict) -> None:
 
 def read_runs(path: Path) -> Runs:
     """Every line of runs.jsonl that is a JSON object; the others are skipped with a note (it only informs)."""
-    if not path.exists():
+    if not regular_file(path):
         return Runs((), ())
     runs, skipped = [], []
     with open(path, "rb") as stream:

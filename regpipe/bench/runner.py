@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import shutil
+import re
+import stat
 import sys
 import time
 from collections.abc import Callable
@@ -14,55 +15,115 @@ import attrs
 from regpipe.bench import environment, results
 from regpipe.bench.config import BenchConfig
 from regpipe.bench.environment import Environment
+from regpipe.bench.fingerprint import fingerprints
+from regpipe.bench.lock import folder_lock
 from regpipe.bench.task import payload, tasks_of
 from regpipe.errors import one_line
+from regpipe.files import write_bytes_atomically
 from regpipe.result import json_safe
 
 
 def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True, retry_failed: bool = False) -> dict:
-    """Run every unfinished task of ``config`` into ``out``; returns counts of what happened (results.COUNTS).
+    """Run every unfinished task of ``config`` into ``out``; returns counts of what happened (results.COUNTS,
+    and ``changed``: tasks run afresh because their record is of another configuration).
 
-    With ``retry_failed``, tasks recorded as timeout or error are run again: their old records move
-    to results.retried.jsonl first, so the live file keeps one record per task. Once tasks may start,
-    the invocation is logged to runs.jsonl however it ends.
+    The folder is locked for the whole invocation: a second bench on it refuses at once.
+    A record whose fingerprint differs from its task's moves to results.stale.jsonl and the task
+    runs again. With ``retry_failed``, tasks recorded as timeout or error are run again: their old
+    records move to results.retried.jsonl first, so the live file keeps one record per task. Once
+    tasks may start, the invocation is logged to runs.jsonl however it ends.
     """
     tasks = tasks_of(config)  # first: a sweep too big to list is refused before the folder is touched
+    prints = fingerprints(config)
+    expected = {t.key: prints[(t.problem, t.pipeline)] for t in tasks}
     out.mkdir(parents=True, exist_ok=True)
-    copy = out / "config.toml"
-    if config.source and Path(config.source).resolve() != copy.resolve():
-        shutil.copyfile(config.source, copy)  # the report names the config it came from
-    path = out / results.RESULTS
-    results.repair(path)
-    done = {results.key(r): r["status"] for r in results.read(path)}
-    retry = {t.key for t in tasks if done.get(t.key) in results.FAILED} if retry_failed else set()
-    todo = [t for t in tasks if t.key not in done or t.key in retry]
-    counts = dict.fromkeys(results.COUNTS, 0) | {"skipped": len(done) - len(retry), "retried": len(retry)}
-    clock = _Clock()
-    warmup = [0.0]  # seconds of warm-up inside this invocation's records
+    with folder_lock(out):  # before anything in the folder is read or written
+        path = out / results.RESULTS
+        results.repair(path)
+        records = results.read(path)  # a malformed line stops us here, before anything is rewritten
+        _keep_config(config, out)
+        stale = _stale(records, expected)
+        done = {results.key(r): r["status"] for r in records if results.key(r) not in stale}
+        retry = {t.key for t in tasks if done.get(t.key) in results.FAILED} if retry_failed else set()
+        todo = [t for t in tasks if t.key not in done or t.key in retry]
+        counts = dict.fromkeys(results.COUNTS, 0) | {"skipped": len(done) - len(retry), "retried": len(retry),
+                                                      "changed": len(stale)}
+        clock = _Clock()
+        warmup = [0.0]  # seconds of warm-up inside this invocation's records
 
-    def on_result(record: dict) -> None:
-        record = json_safe(record)  # whatever the executor: a NaN must not cost the record
-        appender.add(record)
-        counts[record["status"]] = counts.get(record["status"], 0) + 1
-        warmup[0] += (record.get("timings") or {}).get("warmup_s") or 0.0  # absent before warm-up was timed
-        bar.advance(record)
+        def on_result(record: dict) -> None:
+            record = json_safe(record)  # whatever the executor: a NaN must not cost the record
+            appender.add(record)
+            counts[record["status"]] = counts.get(record["status"], 0) + 1
+            warmup[0] += (record.get("timings") or {}).get("warmup_s") or 0.0  # absent before warm-up was timed
+            bar.advance(record)
 
-    outcome = "finished"
-    try:
-        if retry_failed:  # also when nothing failed: duplicates of an older folder are set aside too
-            results.set_aside(path, retry)
-        with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
-            executor.map((payload(config, t) for t in todo), on_result)
-    except KeyboardInterrupt:
-        outcome = "interrupted"
-        raise
-    except BaseException as exc:
-        outcome = f"error: {one_line(exc, with_type=True)}"
-        raise
-    finally:
-        _log_run(out / results.RUNS, lambda: RunLog.of(clock, outcome, config, executor, counts, warmup[0],
-                                                        retry_failed), failing=outcome != "finished")
+        outcome = "finished"
+        try:
+            if stale:  # archived before they are rerun, as retried records are
+                results.set_aside(path, stale, results.STALE, superseded=False)
+            if retry_failed:  # also when nothing failed: duplicates of an older folder are set aside too
+                results.set_aside(path, retry)
+            with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
+                executor.map((payload(config, t, expected[t.key]) for t in todo), on_result)
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+            raise
+        except BaseException as exc:
+            outcome = f"error: {one_line(exc, with_type=True)}"
+            raise
+        finally:
+            _log_run(out / results.RUNS, lambda: RunLog.of(clock, outcome, config, executor, counts, warmup[0],
+                                                            retry_failed), failing=outcome != "finished")
     return counts
+
+
+def _stale(records: list[dict], expected: dict[results.Key, str]) -> set[results.Key]:
+    """Keys of the tasks of ``expected`` whose record was made by another configuration.
+
+    A record without a fingerprint (a folder from before them) is of an unknown configuration:
+    it is kept and counts as done, as it always did. Records of tasks no longer in the config stay.
+    """
+    stale = set()
+    for record in records:
+        k, made = results.key(record), record.get("fingerprint")
+        if k in expected and made is not None and made != expected[k]:
+            stale.add(k)
+    return stale
+
+
+_COPY = re.compile(r"config\.(\d+)\.toml")
+
+
+def _keep_config(config: BenchConfig, out: Path) -> None:
+    """Copy the config to DIR/config.toml (the report shows it); a different earlier copy is kept as config.N.toml."""
+    copy = out / "config.toml"
+    if not config.source or Path(config.source).resolve() == copy.resolve():
+        return
+    text = _source_text(Path(config.source))
+    if results.regular_file(copy):  # a FIFO there would hang us: an InputError naming it
+        old = copy.read_bytes()
+        if old == text:
+            return
+        numbers = [int(m[1]) for f in out.iterdir() if (m := _COPY.fullmatch(f.name))]
+        latest = out / f"config.{max(numbers)}.toml" if numbers else None
+        if latest is None or not results.regular_file(latest) or latest.read_bytes() != old:
+            # (equal: kept already by a run stopped right after keeping it)
+            write_bytes_atomically(out / f"config.{max(numbers, default=0) + 1}.toml", old)
+    if text is None:
+        copy.unlink(missing_ok=True)  # kept above: the report must not show a config these results are not of
+    else:
+        write_bytes_atomically(copy, text)
+
+
+def _source_text(path: Path) -> bytes | None:
+    """The config file's bytes, or None where it cannot be read twice (a pipe: `bench <(...)`)."""
+    try:
+        if not stat.S_ISREG(path.stat().st_mode):
+            return None
+    except OSError:
+        return None
+    return path.read_bytes()
 
 
 @attrs.frozen

@@ -10,6 +10,7 @@ import numpy as np
 
 from regpipe.bench.environment import CORE_LIBRARIES
 from regpipe.bench.results import COUNTS
+from regpipe.files import atomic_write
 
 COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
@@ -63,7 +64,8 @@ def summarise(records: list[dict]) -> list[dict]:
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as stream:
+    """summary.csv, replaced whole: a failed write (a full disk) leaves the old one."""
+    with atomic_write(path, "w", newline="", encoding="utf-8") as stream:
         writer = csv.DictWriter(stream, fieldnames=COLUMNS)
         writer.writeheader()
         for row in rows:

@@ -17,6 +17,7 @@ import attrs
 import numpy as np
 
 from regpipe.bench.config import BenchConfig, ScanPair, Synthetic, too_many_tasks
+from regpipe.bench.fingerprint import fingerprint as fingerprint_of
 from regpipe.bench.problems import make_problem
 from regpipe.errors import RegpipeError, SpecError
 from regpipe.pipeline import Pipeline
@@ -56,8 +57,13 @@ def tasks_of(config: BenchConfig) -> list[Task]:
     return [Task(p.name, q.name, t) for p in config.problems for q in config.pipelines for t in range(config.trials)]
 
 
-def payload(config: BenchConfig, task: Task) -> dict[str, Any]:
-    """Everything a worker needs, as plain JSON-able data."""
+def payload(config: BenchConfig, task: Task, fingerprint: str | None = None) -> dict[str, Any]:
+    """Everything a worker needs, as plain JSON-able data.
+
+    ``fingerprint``: the task's (fingerprint.fingerprints, computed once per sweep); worked out here if not given.
+    """
+    if fingerprint is None:
+        fingerprint = fingerprint_of(config, task.problem, task.pipeline)
     problem = attrs.asdict(config.problem(task.problem))
     spec = config.pipeline(task.pipeline)
     return {
@@ -68,6 +74,7 @@ def payload(config: BenchConfig, task: Task) -> dict[str, Any]:
         "seed": task_seed(config.seed, task),
         "problem_seed": problem_seed(config.seed, task.problem, task.trial),
         "thresholds": [config.success_rotation_deg, config.success_translation_rel],
+        "fingerprint": fingerprint,
     }
 
 
@@ -79,7 +86,9 @@ def _problem_from(data: dict[str, Any]) -> Synthetic | ScanPair:
 
 
 def base_record(data: dict[str, Any]) -> dict[str, Any]:
-    return {**data["task"], "seed": data["seed"], "problem_seed": data["problem_seed"]}
+    # the fingerprint tells a resume whether the record is of the current configuration
+    return {**data["task"], "seed": data["seed"], "problem_seed": data["problem_seed"],
+            "fingerprint": data.get("fingerprint")}
 
 
 def failed_record(data: dict[str, Any], status: str, message: str, elapsed: float | None = None) -> dict[str, Any]:

@@ -26,7 +26,9 @@ import attrs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regpipe.builtins._validators import at_least_one, non_negative, point_count, positive, seed_value
+from regpipe.builtins._validators import (
+    MAX_SAMPLE_POINTS, at_least_one, non_negative, point_count, positive, seed_value,
+)
 from regpipe.builtins.surface import triangle_areas
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
@@ -125,7 +127,7 @@ class LloydSampler:
         if cloud.diagonal > MAX_EXTENT:  # its areas and energies would overflow
             raise InputError(f"lloyd sampling: the cloud spans {cloud.diagonal:.3g} (bounding-box diagonal), more than "
                              f"the {MAX_EXTENT:g} it handles: scale the data")
-        count = self.n if self.n is not None else max(1, round(self.ratio * len(cloud)))
+        count = self.n if self.n is not None else self._count_of_ratio(len(cloud))
         if self.seed is not None:
             rng = np.random.default_rng(self.seed)
         density = _density(cloud, count, self, rng, kernels)
@@ -136,6 +138,15 @@ class LloydSampler:
             return self._iterate(density, count, rng, kernels)
         finally:
             numba.set_num_threads(threads)
+
+    def _count_of_ratio(self, points: int) -> int:
+        """``ratio`` x the input's count, under the cap that ``n`` has (checked here: only now is the count known)."""
+        wanted = self.ratio * points  # a float: 1e300 x points must be refused, not overflow round()
+        if not wanted <= MAX_SAMPLE_POINTS:
+            shown = f"{wanted:,.0f}" if wanted < 1e18 else f"{wanted:.3g}"
+            raise InputError(f"lloyd sampling: parameter 'ratio' = {self.ratio!r} asks for {shown} points from "
+                             f"{points:,}; at most {MAX_SAMPLE_POINTS:,} may be asked for")
+        return max(1, round(wanted))
 
     def warm_up(self) -> None:
         """Compile the kernels every kind of input takes (see regpipe.warmup): a mesh, points, points with

@@ -30,6 +30,8 @@ NOTES = (
 )
 
 
+#: KISS-ICP takes these counts as C ints: larger values would overflow in the binding, not fail cleanly.
+C_INT_MAX = 2**31 - 1
 #: KISS-ICP indexes voxels with 32-bit integers; coordinates / voxel size must stay well inside them.
 MAX_VOXEL_INDEX = 2.0**30
 
@@ -54,7 +56,8 @@ class KissICP:
         default=None, validator=_positive, metadata={"doc": "map voxel edge (None: 1% of the target's diagonal)"}
     )
     max_points_per_voxel: int = attrs.field(
-        default=20, validator=attrs.validators.ge(1), metadata={"doc": "target points kept per map voxel"}
+        default=20, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
+        metadata={"doc": "target points kept per map voxel"},
     )
     max_correspondence_distance: float | None = attrs.field(
         default=None,
@@ -67,7 +70,8 @@ class KissICP:
         metadata={"doc": "scale of the Geman-McClure kernel (None: max_correspondence_distance / 3)"},
     )
     max_iterations: int = attrs.field(
-        default=500, validator=attrs.validators.ge(1), metadata={"doc": "iteration limit"}
+        default=500, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
+        metadata={"doc": "iteration limit"},
     )
     convergence_criterion: float = attrs.field(
         default=1e-4, validator=attrs.validators.gt(0), metadata={"doc": "stop when the update's norm is below this"}

@@ -20,6 +20,8 @@ from regpipe_open3d._clouds import to_open3d
 from regpipe_open3d._library import o3d
 
 _positive = attrs.validators.optional(attrs.validators.gt(0))
+#: Open3D takes the iteration count as a C int: larger values would overflow in the binding, not fail cleanly.
+C_INT_MAX = 2**31 - 1
 _non_negative = attrs.validators.ge(0)
 
 NOTES = (
@@ -35,7 +37,9 @@ class _Open3DICP:
     max_correspondence_distance: float | None = attrs.field(
         default=None, validator=_positive, metadata={"doc": "reject pairs farther apart (None: keep all)"}
     )
-    max_iterations: int = attrs.field(default=30, validator=attrs.validators.ge(1), metadata={"doc": "iteration limit"})
+    max_iterations: int = attrs.field(
+        default=30, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)], metadata={"doc": "iteration limit"}
+    )
     relative_rmse: float = attrs.field(default=1e-6, validator=_non_negative, metadata={"doc": "rmse change to stop"})
     relative_fitness: float = attrs.field(
         default=1e-6, validator=_non_negative, metadata={"doc": "fitness change to stop"}

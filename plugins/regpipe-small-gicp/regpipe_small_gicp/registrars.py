@@ -20,6 +20,9 @@ import small_gicp
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
 
 from regpipe_small_gicp._messages import caught_library_output
+
+#: small_gicp takes these counts as C ints: larger values would overflow in the binding, not fail cleanly.
+C_INT_MAX = 2**31 - 1
 from regpipe_small_gicp._threads import resolve, threads_field
 from regpipe_small_gicp.indexes import nearest
 
@@ -37,7 +40,7 @@ class _SmallGICPRegistrar:
     )
     max_iterations: int = attrs.field(
         default=30,
-        validator=attrs.validators.ge(1),
+        validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
         metadata={"doc": "iteration limit (30 as regpipe's icp; small_gicp's own default is 20)"},
     )
     rotation_epsilon: float = attrs.field(
@@ -137,7 +140,8 @@ class _OnKdTree(_SmallGICPRegistrar):
 
 def _neighbours_field(doc: str):
     # small_gicp falls back to an identity covariance below 5 neighbours
-    return attrs.field(default=20, validator=attrs.validators.ge(5), metadata={"doc": doc})
+    return attrs.field(default=20, validator=[attrs.validators.ge(5), attrs.validators.le(C_INT_MAX)],
+                       metadata={"doc": doc})
 
 
 @attrs.frozen

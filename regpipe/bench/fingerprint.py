@@ -1,0 +1,132 @@
+"""A task's fingerprint: a short hash of the configuration that decides its result.
+
+It covers the problem as the config parsed it (every field, defaults included),
+the pipeline's four components with every declared parameter (defaults filled
+in from the registry, so ``icp`` and ``icp(max_iterations=30)`` are the same),
+the success thresholds and the base seed.  Not the time limit: that is a
+per-invocation setting (``--time-limit``) and ``--retry-failed`` handles its
+failures.  Not the code or data files either (runs.jsonl records versions).
+
+Resuming compares a record's fingerprint with its task's: a differing one is a
+result of another configuration.  The canonical form below must stay stable,
+or every old record looks stale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import types
+import typing
+from typing import Any
+
+import attrs
+
+from regpipe.bench.config import BenchConfig, PipelineSpec
+from regpipe.errors import RegpipeError
+from regpipe.spec import ComponentSpec, parse_spec
+
+LENGTH = 16  # hex digits: 64 bits, plenty to tell the configurations of one folder apart
+
+Fingerprints = dict[tuple[str, str], str]  # (problem, pipeline) -> fingerprint
+
+
+def fingerprints(config: BenchConfig, registry=None) -> Fingerprints:
+    """The fingerprint of every (problem, pipeline) of ``config``; a task's trial does not change it."""
+    registry = _registry(registry)
+    pipelines = {p.name: resolved_pipeline(p, registry) for p in config.pipelines}  # each resolved once
+    problems = {p.name: resolved_problem(p, registry) for p in config.problems}
+    return {(problem, pipeline): _fingerprint(config, p, q)
+            for problem, p in problems.items() for pipeline, q in pipelines.items()}
+
+
+def fingerprint(config: BenchConfig, problem: str, pipeline: str, registry=None) -> str:
+    """The fingerprint of one (problem, pipeline) of ``config``."""
+    registry = _registry(registry)
+    return _fingerprint(config, resolved_problem(config.problem(problem), registry),
+                        resolved_pipeline(config.pipeline(pipeline), registry))
+
+
+def _fingerprint(config: BenchConfig, problem: dict, pipeline: dict) -> str:
+    return digest({"problem": problem, "pipeline": pipeline, "seed": config.seed,
+                   "thresholds": [config.success_rotation_deg, config.success_translation_rel]})
+
+
+def _registry(registry):
+    if registry is None:
+        from regpipe.registry import default_registry  # loaded on first use, as Pipeline does
+
+        registry = default_registry()
+    return registry
+
+
+def digest(data: Any) -> str:
+    """sha256 of canonical JSON (sorted keys, no spaces), its first LENGTH hex digits."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=repr)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()[:LENGTH]
+
+
+def resolved_problem(problem, registry) -> dict[str, Any]:
+    data = attrs.asdict(problem)
+    if data.get("base_sampler") is not None:
+        data["base_sampler"] = resolved("sampler", data["base_sampler"], registry)
+    return data
+
+
+def resolved_pipeline(pipeline: PipelineSpec, registry) -> dict[str, str | None]:
+    # target_sampler None stays None: the pipeline then shares the sampler object, which is not
+    # quite the same as a second one from the same spec
+    return {key: None if getattr(pipeline, key) is None else resolved(kind, getattr(pipeline, key), registry)
+            for kind, key in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
+                              ("registrar", "registrar"))}
+
+
+def resolved(kind: str, spec: str | ComponentSpec, registry) -> str:
+    """``NAME(k=v, ...)``: the component's own name (not an alias), every declared parameter, sorted.
+
+    A spec the registry cannot resolve (a plugin missing here) keeps what it says, marked: its
+    task fails and records why, and is run afresh once the plugin is there.
+    """
+    spec = parse_spec(spec)
+    try:
+        component = registry.lookup(kind, spec.name).component
+        given = component.bind(spec.params)
+    except RegpipeError:
+        return "unresolved:" + _form(spec.name, spec.params)
+    values = {p.name: _canonical(given[p.name] if p.name in given else p.default, p.annotation)
+              for p in component.params}
+    return _form(component.name, values)
+
+
+def _form(name: str, params: dict[str, Any]) -> str:
+    args = ", ".join(f"{key}={_json(params[key])}" for key in sorted(params))
+    return f"{name}({args})"
+
+
+def _json(value: Any) -> str:
+    try:
+        return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=repr)
+    except (ValueError, TypeError, RecursionError):  # mixed key types, deep nesting, a huge integer
+        try:
+            return repr(value)
+        except (ValueError, RecursionError):  # (huge integers are refused by bind: their task fails anyway)
+            return "<unprintable>"
+
+
+def _canonical(value: Any, annotation: Any) -> Any:
+    """An integer given for a float parameter is that float: ``size=1`` and ``size=1.0`` are one setting."""
+    if isinstance(value, int) and not isinstance(value, bool) and _wants_float(annotation):
+        try:
+            return float(value)
+        except OverflowError:  # past any float: the component refuses it; keep it as given
+            return value
+    return value
+
+
+def _wants_float(annotation: Any) -> bool:
+    if annotation is float:
+        return True
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = typing.get_args(annotation)
+        return float in args and int not in args
+    return False

@@ -301,3 +301,22 @@ def test_a_sweep_where_every_task_fails_prints_no_warnings(tmp_path):
     again = run_cli("report", str(out))
     assert again.returncode == 0 and again.stderr == "", again.stderr
     assert (out / "convergence_gone.png").exists()
+
+
+def test_a_whole_last_record_without_its_newline_is_kept(tmp_path):
+    """Only the newline of the last record was lost: report counts it and bench keeps it (ending the line)."""
+    from regpipe.bench.config import load_config
+    from regpipe.bench.executors import LocalExecutor
+
+    config = load_config(write_config(tmp_path, 'name = "b"\ndataset = "stanford-bunny"', "trials = 3"))
+    out = tmp_path / "out"
+    run_bench(config, out, LocalExecutor(workers=1), progress=False)
+    path = out / "results.jsonl"
+    whole = path.read_bytes()
+    path.write_bytes(whole[:-1])  # the final newline gone
+    assert len(results_file.read(path)) == whole.count(b"\n") == 3
+    run_bench(config, out, LocalExecutor(workers=1), progress=False)  # resumes: nothing to run, nothing lost
+    assert path.read_bytes() == whole
+    path.write_bytes(whole[:-10])  # a record cut short: still cut off
+    results_file.repair(path)
+    assert path.read_bytes().count(b"\n") == 2 and whole.startswith(path.read_bytes())

@@ -57,14 +57,24 @@ _KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"), (stat
 
 
 def repair(path: Path) -> None:
-    """Cut an unterminated last line (a write cut short by a kill)."""
+    """Cut an unterminated last line (a write cut short by a kill); end a whole one (only its newline was lost)."""
     if not regular_file(path) or path.stat().st_size == 0:
         return
     with open(path, "rb+") as stream:
         data = stream.read()
         if data.endswith(b"\n"):
             return
-        stream.truncate(data.rfind(b"\n") + 1)
+        start = data.rfind(b"\n") + 1
+        if _whole(data[start:]):
+            stream.write(b"\n")
+        else:
+            stream.truncate(start)
+
+
+def _whole(tail: bytes) -> bool:
+    """Whether an unterminated last line is a complete task record (a JSON prefix of one never parses)."""
+    record, problem = _parse(tail)
+    return problem is None and _record_problem(record) is None
 
 
 def read(path: Path) -> list[dict]:
@@ -86,8 +96,8 @@ def _entries(path: Path) -> Iterator[tuple[bytes, dict]]:
         return
     with open(path, "rb") as stream:  # bytes: an undecodable line is reported with its number
         for number, raw in enumerate(stream, 1):
-            if not raw.endswith(b"\n"):
-                break  # an unterminated tail: not a finished task
+            if not raw.endswith(b"\n") and not _whole(raw):
+                break  # an unterminated tail cut short: not a finished task
             record, problem = _parse(raw)
             if problem is None:
                 problem = _record_problem(record)

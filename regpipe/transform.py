@@ -128,8 +128,12 @@ class RigidTransform:
             raise InputError(f"{path}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
+        """Write the matrix as text (atomically: a failed write keeps the file that was there)."""
+        from regpipe.files import atomic_write
+
         try:
-            np.savetxt(path, self.matrix, fmt="%.17g")
+            with atomic_write(path, "wb") as stream:
+                np.savetxt(stream, self.matrix, fmt="%.17g")
         except OSError as exc:
             raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 

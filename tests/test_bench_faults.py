@@ -320,3 +320,32 @@ def test_a_whole_last_record_without_its_newline_is_kept(tmp_path):
     path.write_bytes(whole[:-10])  # a record cut short: still cut off
     results_file.repair(path)
     assert path.read_bytes().count(b"\n") == 2 and whole.startswith(path.read_bytes())
+
+
+def test_a_full_disk_while_recording_names_the_file_and_keeps_it_whole(tmp_path, monkeypatch, capsys):
+    import errno
+    import os
+
+    from regpipe import cli
+
+    config = write_config(tmp_path, 'name = "b"\ndataset = "stanford-bunny"', "trials = 2")
+    out = tmp_path / "out"
+    bench = ["bench", str(config), "--out", str(out), "--workers", "1", "--no-progress"]
+    assert cli.main([*bench, "--trials", "1"]) == 0
+    results = out / "results.jsonl"
+    before = results.read_bytes()
+    real_write = os.write
+
+    def full(fd, data):  # half a record goes down, then the disk is full
+        if data.startswith(b'{"problem"'):
+            real_write(fd, data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+
+    monkeypatch.setattr(os, "write", full)
+    capsys.readouterr()
+    code = cli.main(bench)
+    monkeypatch.setattr(os, "write", real_write)
+    error = capsys.readouterr().err
+    assert code == 2 and f"{results}: No space left on device" in error, error
+    assert results.read_bytes() == before  # the half record was taken back

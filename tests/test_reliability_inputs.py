@@ -408,3 +408,14 @@ def test_cli_a_ground_truth_with_a_1e200_translation(cloud_file, tmp_path):
         "ground truth: moves the source centroid to 1e+200 from the origin, beyond the +-1e+100 where clouds lie; "
         "it cannot map this source onto a target (wrong file or units?)")
     assert "RuntimeWarning" not in done.stderr and "inf" not in done.stdout
+
+
+@pytest.mark.parametrize("spec", [
+    "open3d-icp(max_iterations=1099511627776)", "small-gicp-icp(max_iterations=1099511627776)",
+    "small-gicp-gicp(num_neighbors=3000000000)", "kiss-icp(max_points_per_voxel=3000000000)",
+    "kiss-icp(max_iterations=2147483648)",
+])
+def test_adapter_counts_past_a_c_int_are_spec_errors(spec):
+    """These reach the libraries as C ints: past 2**31 - 1 they are refused, not overflowed in a binding."""
+    with pytest.raises(regpipe.SpecError, match="must be <= 2147483647"):
+        regpipe.create("registrar", spec)

@@ -195,14 +195,23 @@ class Appender:
 
     def __init__(self, path: Path):
         repair(path)
+        self.path = path
         self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
     def add(self, record: dict) -> None:
         line = (json.dumps(record, allow_nan=False) + "\n").encode("utf-8")
-        written = os.write(self.fd, line)
-        while written < len(line):  # regular files write all at once; be correct anyway
-            written += os.write(self.fd, line[written:])
-        os.fsync(self.fd)
+        end = os.lseek(self.fd, 0, os.SEEK_END)
+        try:
+            written = os.write(self.fd, line)
+            while written < len(line):  # regular files write all at once; be correct anyway
+                written += os.write(self.fd, line[written:])
+            os.fsync(self.fd)
+        except OSError as exc:  # a full disk: leave the file as it was, and say which file
+            try:
+                os.ftruncate(self.fd, end)
+            except OSError:
+                pass  # the torn tail is cut by repair() on the next run
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
 
     def close(self) -> None:
         os.close(self.fd)

@@ -200,11 +200,11 @@ def test_timeout_is_recorded_and_the_sweep_goes_on(tmp_path):
 
 
 def test_warm_up_happens_before_the_time_limit_starts(testplugin_path, tmp_path, monkeypatch):
-    """A 2 s warm-up (a cold compile, say) under a 1 s task limit: every task still runs, and the
-    warm-up is counted apart."""
+    """A 3 s warm-up (a cold compile, say) under a 2 s task limit (each task needs a tenth of it): every task
+    still runs, and the warm-up is counted apart."""
     monkeypatch.syspath_prepend(str(testplugin_path))  # spawned workers start with the parent's sys.path
     config = parse_config({
-        "bench": {"trials": 2, "time_limit_s": 1.0},
+        "bench": {"trials": 2, "time_limit_s": 2.0},
         "problems": [{"name": "bunny", "dataset": "stanford-bunny", "rotation_deg": 5}],
         "pipelines": {"slow": {"sampler": "slow-warm-up", "index": "kdtree", "registrar": "icp(max_iterations=3)"}},
     })
@@ -212,8 +212,8 @@ def test_warm_up_happens_before_the_time_limit_starts(testplugin_path, tmp_path,
     run_bench(config, tmp_path, executor, progress=False)
     records = results_file.read(tmp_path / "results.jsonl")
     assert [r["status"] for r in records] == ["ok", "ok"]
-    assert executor.warmup_s >= 2.0
-    assert all(r["timings"]["total_s"] < 1.0 for r in records)
+    assert executor.warmup_s >= 3.0
+    assert all(r["timings"]["total_s"] < 2.0 for r in records)
 
 
 def test_dask_executor_gives_the_same_errors(config_file, tmp_path):

@@ -36,7 +36,7 @@ class Crashes:
 
 
 class SlowWarmUp:
-    """Every 20th point, after a warm-up that takes 2 s (as a compiling component's first call would)."""
+    """Every 20th point, after a warm-up that takes 3 s (as a compiling component's first call would)."""
 
     def sample(self, cloud, rng):
         return cloud.select(np.arange(0, len(cloud), 20))
@@ -44,7 +44,7 @@ class SlowWarmUp:
     def warm_up(self):
         import time
 
-        time.sleep(2.0)
+        time.sleep(3.0)
 
 
 @regpipe.hookimpl

@@ -32,18 +32,16 @@ import time
 import numpy as np
 
 import regpipe
+from icp_dragon import load_open3d, problem as moved  # the same problem and the same Open3D loading
 from regpipe.metrics import pose_error
 
 ITERATIONS = 30
 
 
-def moved_copy(cloud: regpipe.PointCloud, seed: int = 1):
-    rng = np.random.default_rng(seed)
-    axis, direction = rng.normal(size=3), rng.normal(size=3)
-    truth = regpipe.RigidTransform.from_rotvec(
-        np.deg2rad(15.0) * axis / np.linalg.norm(axis), 0.02 * cloud.diagonal * direction / np.linalg.norm(direction)
-    )
-    return cloud, cloud.transformed(truth), truth
+def moved_copy(cloud: regpipe.PointCloud):
+    """(source, target, truth): the cloud and its copy moved as in icp_dragon.py (15 degrees, 2% of the diagonal)."""
+    truth, target = moved(cloud)
+    return cloud, target, truth
 
 
 def problems(data_dir: bool):
@@ -73,17 +71,6 @@ def run_regpipe(pipeline: regpipe.Pipeline, source, target, truth) -> dict:
     t = report.timings
     return {"seconds": t.index_build_s + t.register_s, "iterations": report.result.iterations,
             "rotation_error_deg": report.error.rotation_deg, "warmup_s": t.warmup_s}
-
-
-def load_open3d():
-    import ctypes
-
-    import libusb_package
-
-    ctypes.CDLL(str(libusb_package.get_library_path()), mode=ctypes.RTLD_GLOBAL)
-    import open3d
-
-    return open3d
 
 
 def run_open3d(o3d, source, target, truth, distance: float) -> dict:

@@ -14,7 +14,7 @@ from regpipe import warmup
 # Every built-in numba component, in the combinations and on the inputs a pipeline gives it.
 CASES = [
     ("identity", "warm-kdtree", "icp(max_iterations=5)"),
-    ("surface(n=60000)", "warm-kdtree", "icp(max_iterations=3)"),  # over icp.SERIAL_BELOW: its parallel passes
+    ("surface(n=60000)", "warm-kdtree", "icp(max_iterations=3)"),  # a larger cloud than the others
     ("random(n=2000)", "warm-kdtree", "icp(max_iterations=5, max_correspondence_distance=0.01)"),
     ("voxel(size=0.004)", "delaunay", "icp(max_iterations=5)"),
     ("random(n=1500)", "brute", "icp(max_iterations=3, max_correspondence_distance=0.01)"),

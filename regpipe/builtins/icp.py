@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import inspect
 import time
-import types
 
 import attrs
 import numpy as np
@@ -31,6 +30,7 @@ from regpipe.transform import RigidTransform
 from regpipe.warmup import moved as moved_points, tiny_cloud
 
 
+@njit(parallel=True, cache=True)
 def _move(points, rotation, translation, out):
     """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries)."""
     for i in prange(points.shape[0]):
@@ -39,6 +39,7 @@ def _move(points, rotation, translation, out):
             out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
 
 
+@njit(parallel=True, cache=True)
 def _pair_moments(moved, target, indices, centre):
     """One pass over the pairs (row >= 0): everything the fit and the rmse need.
 
@@ -92,21 +93,6 @@ def _pair_moments(moved, target, indices, centre):
         row[13], row[14], row[15], row[16] = x12, x20, x21, x22
         bad[c] = broken
     return partial.sum(axis=0), bad.sum()
-
-
-#: Below this many source points the loop's own passes run on one thread: waking the others would cost more.
-SERIAL_BELOW = 50_000
-
-
-def _serial_and_parallel(function):
-    """One loop compiled twice: serial (prange is range there) and parallel, cached apart (by name)."""
-    serial = types.FunctionType(function.__code__, function.__globals__, f"{function.__name__}_serial")
-    serial.__qualname__ = serial.__name__
-    return njit(cache=True)(serial), njit(parallel=True, cache=True)(function)
-
-
-_move_serial, _move_parallel = _serial_and_parallel(_move)
-_pair_moments_serial, _pair_moments_parallel = _serial_and_parallel(_pair_moments)
 
 
 @attrs.frozen
@@ -219,19 +205,17 @@ class PointToPointICP:
         # Last iteration's answers start this iteration's searches, for indexes that take hints.
         hinted = takes_hint(index)
         hint = None
-        parallel = len(src) >= SERIAL_BELOW
-        move, pair_moments = (_move_parallel, _pair_moments_parallel) if parallel else (_move_serial, _pair_moments_serial)
 
         def measure(iteration: int, motion: float = 0.0) -> tuple[State, Pairs]:
             nonlocal hint
-            move(src, rotation, translation, moved)
+            _move(src, rotation, translation, moved)
             if hinted:
                 distances, indices = index.query(moved, self.max_correspondence_distance, hint=hint)
             else:
                 distances, indices = index.query(moved, self.max_correspondence_distance)
             indices = hint = checked_answer(index, distances, indices, len(src))
             at = rotation @ centre + translation
-            moments, bad = pair_moments(moved, dst, indices, at)
+            moments, bad = _pair_moments(moved, dst, indices, at)
             if bad:
                 raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {len(dst)})")
             pairs = Pairs.from_moments(moments, at)
@@ -280,10 +264,6 @@ class PointToPointICP:
         # every pair kept whatever the user's bound, so the fit and the motion test run too
         short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=None)
         short.register(cloud, target, RigidTransform.identity(), KDTreeIndex().build(target.points))
-        # the tiny cloud took the serial passes; large ones take the parallel ones, with the same argument types
-        moved = np.empty_like(cloud.points)
-        _move_parallel(cloud.points, np.eye(3), np.zeros(3), moved)
-        _pair_moments_parallel(moved, target.points, np.arange(len(cloud), dtype=np.int64), np.zeros(3))
 
 
 @hookimpl

@@ -7,14 +7,14 @@
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from regpipe import datasets
+from regpipe import datasets, kit
 from regpipe.cloud import PointCloud
 from regpipe.component import Component, Param
 from regpipe.errors import DatasetError, InputError, PluginError, RegpipeError, SpecError
 from regpipe.hookspecs import hookimpl
 from regpipe.io import read_cloud, write_cloud, write_ply
 from regpipe.pipeline import Pipeline, RunReport, Timings
-from regpipe.protocols import NeighborIndex, Registrar, Sampler
+from regpipe.protocols import BuiltIndex, NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
 from regpipe.result import IterationRecord, RegistrationResult
 from regpipe.spec import ComponentSpec, parse_spec
@@ -32,8 +32,8 @@ def create(kind: str, spec):
 
 
 __all__ = [
-    "Component", "ComponentSpec", "DatasetError", "InputError", "IterationRecord", "NeighborIndex", "Param",
+    "BuiltIndex", "Component", "ComponentSpec", "DatasetError", "InputError", "IterationRecord", "NeighborIndex", "Param",
     "PluginError", "PointCloud", "Pipeline", "Registrar", "RegistrationResult", "Registry", "RegpipeError",
     "RigidTransform", "RunReport", "Sampler", "SpecError", "Timings", "create", "datasets", "default_registry",
-    "hookimpl", "parse_spec", "read_cloud", "write_cloud", "write_ply",
+    "hookimpl", "kit", "parse_spec", "read_cloud", "write_cloud", "write_ply",
 ]

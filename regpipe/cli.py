@@ -154,37 +154,61 @@ def _table(title: str, columns: list[str], rows: list[list[Any]]):
 def cmd_plugins(args) -> int:
     registry = default_registry()
     registry.check_all()
+    shared = {(kind, name) for kind in ("sampler", "index", "registrar") for name in registry.names(kind) if ":" in name}
     rows = [
         {
             "kind": p.component.kind,
             "name": p.component.name,
+            "qualified_name": p.qualified_name,
+            "shared": (p.component.kind, p.qualified_name) in shared,  # the bare name is ambiguous
             "distribution": p.distribution,
             "version": p.version,
             "plugin": p.plugin,
             "status": "ok",
             "error": None,
             "aliases": list(p.component.aliases),
-            "parameters": {param.name: _jsonable(param.default) for param in p.component.params},
+            "parameters": [_parameter_row(param) for param in p.component.params],
             "doc": p.component.doc,
         }
         for p in registry.provided()
     ]
     rows += [
-        {"kind": None, "name": b.plugin, "distribution": b.distribution, "version": b.version,
-         "plugin": b.plugin, "status": "broken", "error": b.error, "aliases": [], "parameters": {}, "doc": ""}
+        {"kind": None, "name": b.plugin, "qualified_name": None, "shared": False, "distribution": b.distribution,
+         "version": b.version, "plugin": b.plugin, "status": "broken", "error": b.error, "aliases": [],
+         "parameters": [], "doc": ""}
         for b in registry.broken
     ]
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    _console().print(_table(
-        "regpipe components",
-        ["kind", "name", "parameters (defaults)", "distribution", "version", "status"],
-        [[r["kind"] or "-", r["name"], ", ".join(f"{k}={v!r}" for k, v in r["parameters"].items()),
-          r["distribution"], r["version"], r["status"] if r["error"] is None else f"broken: {r['error']}"]
-         for r in rows],
+    console = _console()
+    components = [r for r in rows if r["status"] == "ok"]
+    console.print(_table(
+        "regpipe components (a name several distributions provide is spelt DIST:NAME)",
+        ["kind", "name", "parameters: type = default  (doc)", "distribution"],
+        [[r["kind"], _shown_name(r), "\n".join(_parameter_line(q) for q in r["parameters"]) or "-",
+          f"{r['distribution'] or r['plugin']} {r['version'] or ''}".strip()] for r in components],
     ))
+    broken = [r for r in rows if r["status"] == "broken"]
+    if broken:
+        console.print(_table("broken plugins (their components cannot be used)", ["plugin", "distribution", "error"],
+                             [[r["plugin"], r["distribution"], r["error"]] for r in broken]))
     return 0
+
+
+def _parameter_row(param) -> dict[str, Any]:
+    return {"name": param.name, "type": param.type_name(), "required": param.required,
+            "default": None if param.required else _jsonable(param.default), "doc": param.doc}
+
+
+def _parameter_line(row: dict[str, Any]) -> str:
+    value = "required" if row["required"] else repr(row["default"])
+    return f"{row['name']}: {row['type']} = {value}" + (f"  ({row['doc']})" if row["doc"] else "")
+
+
+def _shown_name(row: dict[str, Any]) -> str:
+    name = row["qualified_name"] if row["shared"] else row["name"]
+    return f"{name} (also {', '.join(row['aliases'])})" if row["aliases"] else name
 
 
 def _jsonable(value: Any) -> Any:

@@ -30,25 +30,35 @@ class Sampler(Protocol):
 
 @runtime_checkable
 class NeighborIndex(Protocol):
-    """Exact nearest-neighbour search over a fixed set of target points.
+    """A way to index target points for nearest-neighbour search: configured once, built per target.
 
-    Contract: ``build`` indexes an N x 3 float64 array and returns the object to
-    query (usually ``self``).  ``query`` takes M x 3 points and returns
-    ``(distances, indices)``, two length-M arrays (float64, int64): the Euclidean
-    distance to, and row of, the nearest target point.  With ``max_distance``,
-    points with no target point within that distance get distance ``inf`` and
-    index ``-1``.  Which of several equidistant points is returned is unspecified.
+    Contract: ``build`` takes an N x 3 float64 array (N >= 1; an InputError
+    otherwise) and returns a new :class:`BuiltIndex` over those points.  It
+    does not change the index itself, so one configured index serves any
+    number of targets, and nothing can be queried before it is built.
+    """
+
+    def build(self, points: np.ndarray) -> BuiltIndex: ...
+
+
+@runtime_checkable
+class BuiltIndex(Protocol):
+    """Exact nearest-neighbour search over the points an index was built on.
+
+    Contract: ``query`` takes M x 3 points and returns ``(distances, indices)``,
+    two length-M arrays (float64, int64): the Euclidean distance to, and row
+    of, the nearest target point.  With ``max_distance``, points with no target
+    point within that distance get distance ``inf`` and index ``-1``.  Which of
+    several equidistant points is returned is unspecified.
 
     ``hint``, when given, is a length-M int64 array of earlier answers for the
     same query points (say, the previous ICP iteration's indices), ``-1`` where
     there is none.  It may only make the search faster, never change its
-    answer: a wrong hint still gives the exact nearest neighbour.  Indexes that
-    cannot use hints accept and ignore them.  Callers should check that
-    ``query`` has a ``hint`` parameter before passing one, since indexes written
-    before it existed do not.
+    answer: a wrong hint still gives the exact nearest neighbour.  Every
+    ``query`` takes the keyword; one that cannot use hints ignores them.  (An
+    index written before hints existed, whose ``query`` lacks the keyword, is
+    adapted by the registry: see regpipe.kit.accepting_hints.)
     """
-
-    def build(self, points: np.ndarray) -> NeighborIndex: ...
 
     def query(
         self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None
@@ -60,8 +70,8 @@ class Registrar(Protocol):
     """Estimates the rigid transform that maps ``source`` onto ``target``.
 
     Contract: starts from ``initial`` and returns a :class:`RegistrationResult`
-    whose transform maps source points into the target frame.  ``index`` has
-    been built on ``target.points``; registrars with a search of their own
+    whose transform maps source points into the target frame.  ``index`` is a
+    :class:`BuiltIndex` over ``target.points``; registrars with a search of their own
     ignore it and set the class attribute ``uses_index = False`` so the pipeline
     does not build one.  A registrar never returns a NaN or non-rigid transform:
     when it cannot proceed it stops, ``converged=False``, and says why in
@@ -73,7 +83,7 @@ class Registrar(Protocol):
         source: PointCloud,
         target: PointCloud,
         initial: RigidTransform,
-        index: NeighborIndex | None,
+        index: BuiltIndex | None,
     ) -> RegistrationResult: ...
 
 

@@ -1,22 +1,31 @@
-"""The component registry: plugins found through entry points, components by kind and name.
+"""The component registry: built-ins by module name, plugins through entry points, components by kind and name.
 
-Loading follows pytest's model.  Every entry point in the ``regpipe`` group is
-a plugin, regpipe's own built-ins included.  Set ``REGPIPE_DISABLE_PLUGIN_AUTOLOAD=1``
-to load only regpipe's built-ins, plus the plugins named in ``REGPIPE_PLUGINS``
-(comma separated entry-point names).  A plugin that fails to import or whose
-hook raises is recorded as broken and the others load as usual.
+Loading follows pytest's model.  regpipe's own built-ins are plugins imported
+by module name (regpipe.builtins.PLUGINS), so a new built-in module needs no
+reinstall; every entry point in the ``regpipe`` group is a third-party
+plugin.  Set ``REGPIPE_DISABLE_PLUGIN_AUTOLOAD=1`` to load only the built-ins,
+plus the plugins named in ``REGPIPE_PLUGINS`` (comma separated entry-point
+names).  A plugin that fails to import or whose hook raises is recorded as
+broken and the others load as usual.
+
+A name two distributions provide is theirs to share: the bare name is then an
+error naming both, and ``DIST:NAME`` picks one (``regpipe:voxel`` is the
+built-in).  Within one distribution a name is given once.
 
 Plugin code (imports, hooks, factories) runs through :func:`_call_plugin`: any
 BaseException it raises, SystemExit included, is the plugin's failure, not the
 end of the command, and what it prints goes to stderr so ``--json`` output
-stays parseable.
+stays parseable.  Hooks are called one plugin at a time, not through pluggy's
+hook caller, so one plugin's failure cannot hide another's components.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import os
+import re
 import signal
 import sys
 import threading
@@ -30,13 +39,22 @@ import pluggy
 from regpipe import hookspecs
 from regpipe.component import Component
 from regpipe.errors import PluginError, RegpipeError, SpecError, one_line
+from regpipe.kit.index_checks import accepting_hints, takes_hint
 from regpipe.protocols import KINDS
 from regpipe.spec import ComponentSpec, parse_spec
 
 ENTRY_POINT_GROUP = "regpipe"
 DISABLE_AUTOLOAD_ENV = "REGPIPE_DISABLE_PLUGIN_AUTOLOAD"
 PLUGINS_ENV = "REGPIPE_PLUGINS"
-_OWN_DISTRIBUTION = "regpipe"
+OWN_DISTRIBUTION = "regpipe"
+
+
+@attrs.frozen
+class Origin:
+    """Where a plugin came from: its distribution (None for one registered from Python) and version."""
+
+    distribution: str | None = None
+    version: str | None = None
 
 
 @attrs.frozen
@@ -48,6 +66,15 @@ class Provided:
     distribution: str | None
     version: str | None
 
+    @property
+    def provider(self) -> str:
+        """The name that qualifies this component in a spec: its distribution, or its plugin without one."""
+        return self.distribution or self.plugin
+
+    @property
+    def qualified_name(self) -> str:
+        return f"{self.provider}:{self.component.name}"
+
 
 @attrs.frozen
 class BrokenPlugin:
@@ -57,82 +84,108 @@ class BrokenPlugin:
     error: str
 
 
+def _canonical(name: str) -> str:
+    """A distribution name as packaging compares them (PEP 503): case, '-', '_' and '.' do not matter."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
 class Registry:
     """Components by (kind, name), and the plugins that failed."""
 
     def __init__(self) -> None:
         self.plugin_manager = pluggy.PluginManager(hookspecs.PROJECT)
         self.plugin_manager.add_hookspecs(hookspecs)
-        self._provided: dict[tuple[str, str], Provided] = {}
-        self._aliases: dict[tuple[str, str], str] = {}
+        self._by_name: dict[tuple[str, str], list[Provided]] = {}  # (kind, name or alias) -> its providers
+        self._origins: dict[str, Origin] = {}  # plugin name -> where it came from
         self._checked: dict[str, str | None] = {}  # plugin -> error of its regpipe_check, None when fine
         self.broken: list[BrokenPlugin] = []
 
     # loading ----------------------------------------------------------------
+    def load_builtins(self) -> None:
+        """Register regpipe's built-in plugins, by module name."""
+        from regpipe.builtins import PLUGINS
+
+        origin = Origin(OWN_DISTRIBUTION, _own_version())
+        for name, module in PLUGINS.items():
+            self._register(name, origin, lambda module=module: importlib.import_module(module))
+
     def load_entry_points(self, *, autoload: bool | None = None, allowed: Iterable[str] | None = None) -> None:
+        """Register the built-ins, then the plugins of the ``regpipe`` entry-point group."""
         if autoload is None:
             autoload = os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0")
         if allowed is None:
             allowed = [n.strip() for n in os.environ.get(PLUGINS_ENV, "").split(",") if n.strip()]
         allowed = set(allowed)
-        pm = self.plugin_manager
-        points = sorted(
-            metadata.entry_points(group=ENTRY_POINT_GROUP),
-            key=lambda ep: (_dist_name(ep) != _OWN_DISTRIBUTION, ep.name),
-        )
-        for ep in points:
-            if not autoload and _dist_name(ep) != _OWN_DISTRIBUTION and ep.name not in allowed:
-                pm.set_blocked(ep.name)
+        self.load_builtins()
+        for ep in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: ep.name):
+            origin = Origin(_dist_name(ep), _dist_version(ep))
+            if origin.distribution == OWN_DISTRIBUTION:  # the metadata of an install from before built-ins were modules
                 continue
-            _, exc = _call_plugin(pm.load_setuptools_entrypoints, ENTRY_POINT_GROUP, name=ep.name)
-            if exc is not None:  # any failure of third-party code is reported, not raised
-                self.broken.append(BrokenPlugin(ep.name, _dist_name(ep), _dist_version(ep), one_line(exc, with_type=True)))
-                if pm.get_plugin(ep.name) is not None:
-                    pm.unregister(name=ep.name)
-        self._collect()
+            if autoload or ep.name in allowed:
+                self._register(ep.name, origin, ep.load)
 
     def register_plugin(self, plugin: object, name: str) -> None:
         """Register a plugin object directly (no entry point), e.g. from a script."""
         _, exc = _call_plugin(self.plugin_manager.register, plugin, name=name)  # reads the plugin's attributes
         if exc is not None:
             raise PluginError(f"plugin {name!r} cannot be registered: {one_line(exc, with_type=True)}") from None
-        self._collect(only=name)
+        self._origins[name] = Origin()
+        self._collect(name)
 
-    def _collect(self, only: str | None = None) -> None:
-        pm = self.plugin_manager
-        dists = {id(plugin): dist for plugin, dist in pm.list_plugin_distinfo()}
-        for impl in pm.hook.regpipe_components.get_hookimpls():
-            if only is not None and impl.plugin_name != only:
+    def _register(self, name: str, origin: Origin, load) -> None:
+        """Import a plugin (``load()`` returns its module) and collect its components; failures mark it broken."""
+        if self.plugin_manager.has_plugin(name):
+            return  # loaded already (load_entry_points called twice)
+        self._origins[name] = origin
+        plugin, exc = _call_plugin(load)
+        if exc is None:
+            _, exc = _call_plugin(self.plugin_manager.register, plugin, name=name)
+        if exc is not None:  # any failure of third-party code is reported, not raised
+            self._broken(name, one_line(exc, with_type=True))
+            if self.plugin_manager.has_plugin(name):
+                self.plugin_manager.unregister(name=name)
+            return
+        self._collect(name)
+
+    def _collect(self, name: str) -> None:
+        origin = self._origins[name]
+        for impl in self.plugin_manager.hook.regpipe_components.get_hookimpls():
+            if impl.plugin_name != name:
                 continue
-            dist = dists.get(id(impl.plugin))
-            dist_name = dist.project_name if dist is not None else None
-            version = dist.version if dist is not None else None
             components, exc = _call_plugin(impl.function)
             if exc is None and not (
                 isinstance(components, (list, tuple)) and all(isinstance(c, Component) for c in components)
             ):
                 exc = PluginError("regpipe_components() must return a list of regpipe.Component")
             if exc is not None:
-                self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, one_line(exc, with_type=True)))
+                self._broken(name, one_line(exc, with_type=True))
                 continue
             for component in components:
                 try:
-                    self.add(component, plugin=impl.plugin_name, distribution=dist_name, version=version)
-                except PluginError as exc:  # a name clash loses that component only
-                    self.broken.append(BrokenPlugin(impl.plugin_name, dist_name, version, str(exc)))
+                    self.add(component, plugin=name, distribution=origin.distribution, version=origin.version)
+                except PluginError as exc:  # a clash inside one distribution loses that component only
+                    self._broken(name, str(exc))
 
-    def add(self, component: Component, *, plugin: str = "<python>", distribution=None, version=None) -> None:
-        """Add one component; a name already taken for its kind is an error."""
+    def _broken(self, plugin: str, error: str) -> None:
+        origin = self._origins.get(plugin, Origin())
+        self.broken.append(BrokenPlugin(plugin, origin.distribution, origin.version, error))
+
+    def add(self, component: Component, *, plugin: str = "python", distribution=None, version=None) -> None:
+        """Add one component.  A name its provider (distribution, or plugin without one) already gives is an error.
+
+        Another distribution may give the same name: both are kept, and only
+        their qualified names (DIST:NAME) pick one.
+        """
+        provided = Provided(component, plugin, distribution, version)
         for name in (component.name, *component.aliases):
-            key = (component.kind, name)
-            if key in self._provided or key in self._aliases:
-                owner = self._provided[(component.kind, self._aliases.get(key, name))].plugin
-                raise PluginError(
-                    f"{component.kind} name {name!r} of plugin {plugin!r} is already provided by plugin {owner!r}"
-                )
-        self._provided[(component.kind, component.name)] = Provided(component, plugin, distribution, version)
-        for alias in component.aliases:
-            self._aliases[(component.kind, alias)] = component.name
+            for other in self._by_name.get((component.kind, name), ()):
+                if _canonical(other.provider) == _canonical(provided.provider):
+                    raise PluginError(
+                        f"{component.kind} name {name!r} of plugin {plugin!r} is already provided by plugin "
+                        f"{other.plugin!r} of the same distribution ({provided.provider})"
+                    )
+        for name in (component.name, *component.aliases):
+            self._by_name.setdefault((component.kind, name), []).append(provided)
 
     def check(self, plugin: str) -> str | None:
         """Run the plugin's optional ``regpipe_check`` once; its error message, or None."""
@@ -143,37 +196,57 @@ class Registry:
                     continue
                 _, exc = _call_plugin(impl.function)
                 if exc is not None:
-                    error = one_line(exc, with_type=True)
-                    self._checked[plugin] = error
-                    mine = [p for p in self._provided.values() if p.plugin == plugin]
-                    dist = (mine[0].distribution, mine[0].version) if mine else (None, None)
-                    self.broken.append(BrokenPlugin(plugin, *dist, error))
+                    self._checked[plugin] = one_line(exc, with_type=True)
+                    self._broken(plugin, self._checked[plugin])
         return self._checked[plugin]
 
     def check_all(self) -> None:
-        for plugin in sorted({p.plugin for p in self._provided.values()}):
+        for plugin in sorted({p.plugin for p in self._all()}):
             self.check(plugin)
 
     # lookup -----------------------------------------------------------------
+    def _all(self) -> list[Provided]:
+        """Every component once (aliases point at the same entries), by kind, name and provider."""
+        unique = {id(p): p for providers in self._by_name.values() for p in providers}
+        return sorted(unique.values(), key=lambda p: (p.component.kind, p.component.name, p.provider))
+
     def names(self, kind: str) -> list[str]:
-        return sorted(name for k, name in self._provided if k == kind)
+        """The names of ``kind``: bare where one provider gives it, DIST:NAME for each where several do."""
+        out = set()
+        for p in self._all():
+            if p.component.kind == kind:
+                shared = len(self._by_name[(kind, p.component.name)]) > 1
+                out.add(p.qualified_name if shared else p.component.name)
+        return sorted(out)
 
     def provided(self) -> list[Provided]:
         """Components of working plugins (those whose check failed are in ``broken``)."""
-        return [p for key, p in sorted(self._provided.items()) if self._checked.get(p.plugin) is None]
+        return [p for p in self._all() if self._checked.get(p.plugin) is None]
 
     def lookup(self, kind: str, name: str) -> Provided:
+        """The component ``name`` (NAME or DIST:NAME) of ``kind``; a SpecError says what is known instead."""
         if kind not in KINDS:
             raise SpecError(f"unknown component kind {kind!r}; known kinds: {', '.join(KINDS)}")
-        name = self._aliases.get((kind, name), name)
-        try:
-            return self._provided[(kind, name)]
-        except KeyError:
-            known = ", ".join(self.names(kind)) or "none"
-            hint = ""
-            if self.broken:
-                hint = f" (broken plugins: {', '.join(b.plugin for b in self.broken)}; see `regpipe plugins`)"
-            raise SpecError(f"unknown {kind} {name!r}; known {kind} names: {known}{hint}") from None
+        provider, _, bare = name.rpartition(":")
+        providers = self._by_name.get((kind, bare), [])
+        if provider:
+            chosen = [p for p in providers if _canonical(p.provider) == _canonical(provider)]
+            if chosen:
+                return chosen[0]
+            if providers:
+                by = ", ".join(repr(p.qualified_name) for p in providers)
+                raise SpecError(f"{kind} {name!r}: {provider!r} provides no {kind} {bare!r}; use one of {by}")
+        elif len(providers) == 1:
+            return providers[0]
+        elif providers:
+            listed = " and ".join(f"{p.provider} (plugin {p.plugin!r})" for p in providers)
+            spellings = " or ".join(repr(p.qualified_name) for p in providers)
+            raise SpecError(f"{kind} {bare!r} is provided by {listed}; name one: {spellings}")
+        known = ", ".join(self.names(kind)) or "none"
+        hint = ""
+        if self.broken:
+            hint = f" (broken plugins: {', '.join(b.plugin for b in self.broken)}; see `regpipe plugins`)"
+        raise SpecError(f"unknown {kind} {name!r}; known {kind} names: {known}{hint}") from None
 
     def create(self, kind: str, spec: str | dict | ComponentSpec, *, where: str | None = None) -> Any:
         """Build a component from its spec, validating name and parameters."""
@@ -187,6 +260,8 @@ class Registry:
             raise SpecError(f"{prefix}{exc}") from None
         component = provided.component
         label = f"{kind} '{component.name}'"
+        if len(self._by_name[(kind, component.name)]) > 1:
+            label = f"{kind} '{provided.qualified_name}'"
         error = self.check(provided.plugin)
         if error is not None:
             raise PluginError(f"{label} cannot be used: its plugin {provided.plugin!r} is broken ({error})")
@@ -201,18 +276,45 @@ class Registry:
                 f"{label} of plugin {provided.plugin!r} returned a {type(instance).__name__}, "
                 f"which is not a {protocol.__name__}"
             )
-        return instance
+        return _adapted(kind, instance)
 
     def resolve(self, kind: str, spec_or_object: Any, *, where: str | None = None) -> Any:
         """A ready component: objects satisfying the protocol pass through, specs are built."""
         if isinstance(spec_or_object, (str, dict, ComponentSpec)):
             return self.create(kind, spec_or_object, where=where)
         if isinstance(spec_or_object, KINDS[kind]):
-            return spec_or_object
+            return _adapted(kind, spec_or_object)
         raise SpecError(
             f"{where or kind}: expected a {kind} spec or an object with the {KINDS[kind].__name__} "
             f"methods, got {type(spec_or_object).__name__}"
         )
+
+
+class LegacyIndex:
+    """An index written before hints existed: its ``query`` lacks ``hint``, and ``build`` may return itself.
+
+    Its built objects are given a ``hint`` they ignore (regpipe.kit.accepting_hints), so no caller tests for it.
+    """
+
+    def __init__(self, index) -> None:
+        self.wrapped = index
+
+    def build(self, points):
+        return accepting_hints(self.wrapped.build(points))
+
+    def __getattr__(self, name):  # warm_up and parameters are the wrapped index's
+        return getattr(self.wrapped, name)
+
+    def __repr__(self) -> str:
+        return repr(self.wrapped)
+
+
+def _adapted(kind: str, instance: Any) -> Any:
+    """Indexes whose own ``query`` lacks ``hint`` (the old one-object style) wrapped in LegacyIndex."""
+    query = getattr(instance, "query", None)
+    if kind == "index" and callable(query) and not takes_hint(query) and not isinstance(instance, LegacyIndex):
+        return LegacyIndex(instance)
+    return instance
 
 
 class _SigintWatch:
@@ -274,9 +376,16 @@ def _dist_version(ep: metadata.EntryPoint) -> str | None:
     return dist.version if dist is not None else None
 
 
+def _own_version() -> str | None:
+    try:
+        return metadata.version(OWN_DISTRIBUTION)
+    except metadata.PackageNotFoundError:  # a source tree that is not installed
+        return None
+
+
 @functools.lru_cache(maxsize=1)
 def default_registry() -> Registry:
-    """The process-wide registry, loaded from entry points on first use."""
+    """The process-wide registry: the built-ins, then the plugins of installed distributions, on first use."""
     registry = Registry()
     registry.load_entry_points()
     return registry

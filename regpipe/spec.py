@@ -5,6 +5,9 @@ Three spellings, one meaning::
     "voxel"                                 # defaults
     "voxel(size=0.005)"                     # Python literals, never evaluated as code
     {"name": "voxel", "size": 0.005}        # a mapping, as a TOML table gives it
+
+A name two distributions provide is qualified by the distribution's name:
+``"regpipe-example-plugin:example-farthest-point"`` (``"regpipe:voxel"`` for a built-in).
 """
 
 from __future__ import annotations
@@ -21,12 +24,14 @@ import attrs
 from regpipe.errors import SpecError
 
 NAME_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*")
+#: A component name in a spec: NAME, or DIST:NAME to pick the one distribution DIST provides.
+SPEC_NAME_PATTERN = re.compile(r"(?:[A-Za-z0-9][A-Za-z0-9_.\-]*:)?[A-Za-z_][A-Za-z0-9_.\-]*")
 _SPEC_PATTERN = re.compile(r"\s*(?P<name>[^\s()]+)\s*(?:\((?P<args>.*)\))?\s*", re.DOTALL)
 
 
 @attrs.frozen
 class ComponentSpec:
-    """A component name plus keyword parameters."""
+    """A component name (NAME or DIST:NAME) plus keyword parameters."""
 
     name: str
     params: Mapping[str, Any] = attrs.field(factory=dict, converter=dict)
@@ -79,8 +84,8 @@ def _parse_text(text: str) -> ComponentSpec:
     if len(text) > MAX_SPEC_LENGTH:
         raise SpecError(f"spec {text[:40]!r}...: {len(text)} characters, more than the {MAX_SPEC_LENGTH} allowed")
     match = _SPEC_PATTERN.fullmatch(text)
-    if not match or not NAME_PATTERN.fullmatch(match["name"]):
-        raise SpecError(f"spec {text!r}: expected NAME or NAME(key=value, ...)")
+    if not match or not SPEC_NAME_PATTERN.fullmatch(match["name"]):
+        raise SpecError(f"spec {text!r}: expected NAME or NAME(key=value, ...), NAME optionally as DIST:NAME")
     name, args = match["name"], match["args"]
     if args is None or not args.strip():
         return ComponentSpec(name)
@@ -108,7 +113,7 @@ def parse_spec(value: str | Mapping[str, Any] | ComponentSpec, *, where: str = "
         if "name" not in value:
             raise SpecError(f"{where}: a component table needs a 'name' key, got keys {sorted(value)}")
         name = value["name"]
-        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        if not isinstance(name, str) or not SPEC_NAME_PATTERN.fullmatch(name):
             raise SpecError(f"{where}.name: expected a component name, got {name!r}")
         return ComponentSpec(name, {k: v for k, v in value.items() if k != "name"})
     raise SpecError(f"{where}: expected a component spec (string or table), got {type(value).__name__}")

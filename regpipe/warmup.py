@@ -104,8 +104,15 @@ def moved(cloud: PointCloud, degrees: float = 5.0, shift: float = 0.02) -> np.nd
     return cloud.points @ rotation.T + shift
 
 
+def reference_index(points: np.ndarray):
+    """A built index that needs no warm-up (scipy's kd-tree), for warming registrars up on their own."""
+    from regpipe.builtins.indexes import KDTreeIndex
+
+    return KDTreeIndex().build(points)
+
+
 def exercise_index(index) -> None:
-    """Build ``index`` (a fresh, unbuilt one) on the tiny cloud and query it as ICP does.
+    """Build ``index`` on the tiny cloud and query it as ICP does.
 
     Unbounded without a hint first, then bounded with the first answers as the
     hint: the calls an ICP run makes, with the same array types.

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
-from regpipe.alignment import DegenerateCorrespondences, best_fit_transform
+from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
 
 
 def test_recovers_known_transform_exactly():

@@ -147,7 +147,7 @@ class StallingIndex:
         self.inner = regpipe.create("index", "kdtree").build(points)
         self.stall_at, self.delay, self.queries = stall_at, delay, 0
 
-    def query(self, points, max_distance=None):
+    def query(self, points, max_distance=None, hint=None):
         import time
 
         if self.queries == self.stall_at:

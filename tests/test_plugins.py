@@ -1,11 +1,14 @@
 import json
 import os
+import re
 
 import numpy as np
 import pytest
 
 import regpipe
 from regpipe import Component, PluginError, Registry, SpecError
+from regpipe import registry as registry_module
+from regpipe.builtins import PLUGINS
 from regpipe.builtins.samplers import IdentitySampler
 
 from conftest import run_cli
@@ -15,9 +18,9 @@ CORE = {("sampler", "identity"), ("sampler", "random"), ("sampler", "voxel"),
 
 
 def builtins():
-    """Everything regpipe's own entry points provide."""
+    """Everything regpipe's own built-in plugins provide."""
     registry = Registry()
-    registry.load_entry_points(autoload=False)
+    registry.load_builtins()
     return keys(registry)
 
 
@@ -33,14 +36,30 @@ def keys(registry):
     return {(p.component.kind, p.component.name) for p in registry.provided()}
 
 
-def test_builtins_come_through_regpipe_entry_points():
+def test_builtins_are_imported_by_module_name(monkeypatch):
+    # no entry point at all (an uninstalled checkout): the built-ins are still there
+    monkeypatch.setattr(registry_module.metadata, "entry_points", lambda **kwargs: [])
     registry = Registry()
-    registry.load_entry_points(autoload=False)
-    assert CORE <= keys(registry)
+    registry.load_entry_points(autoload=True)
+    assert CORE <= keys(registry) and not registry.broken
+    assert {p.plugin for p in registry.provided()} == set(PLUGINS)
     for provided in registry.provided():
         assert provided.distribution == "regpipe"
-        assert provided.plugin.startswith("builtin-")
         assert provided.version == regpipe.__version__
+
+
+def test_a_new_builtin_module_needs_no_reinstall(monkeypatch, tmp_path):
+    (tmp_path / "regpipe_new_builtin.py").write_text(
+        "import regpipe\n"
+        "from regpipe.builtins.samplers import IdentitySampler\n"
+        "@regpipe.hookimpl\n"
+        "def regpipe_components():\n"
+        "    return [regpipe.Component('sampler', 'brand-new', IdentitySampler)]\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(PLUGINS, "builtin-brand-new", "regpipe_new_builtin")
+    registry = Registry()
+    registry.load_builtins()
+    assert registry.lookup("sampler", "brand-new").distribution == "regpipe"
 
 
 def test_installed_plugin_is_discovered(plugin_registry):
@@ -58,10 +77,101 @@ def test_broken_plugins_are_reported_by_name_and_reason(plugin_registry):
     assert "ModuleNotFoundError" in broken["testplugin-broken-import"].error
     assert "broken on purpose" in broken["testplugin-broken-hook"].error
     assert broken["testplugin-broken-hook"].distribution == "regpipe-testplugin"
-    # a name clash loses only the clashing component
-    assert "already provided by plugin 'builtin-samplers'" in broken["testplugin-clash"].error
-    assert plugin_registry.lookup("sampler", "voxel").plugin == "builtin-samplers"
+    assert "testplugin-clash" not in broken  # sharing a name with another distribution is no fault
+
+
+def test_a_name_two_distributions_provide_must_be_qualified(plugin_registry, bunny):
+    # regpipe-testplugin also provides a sampler "voxel": the bare name is ambiguous, everywhere a spec goes
+    message = ("sampler 'voxel' is provided by regpipe (plugin 'builtin-samplers') and regpipe-testplugin "
+               "(plugin 'testplugin-clash'); name one: 'regpipe:voxel' or 'regpipe-testplugin:voxel'")
+    with pytest.raises(SpecError, match=re.escape(message)):
+        plugin_registry.create("sampler", "voxel(size=0.01)")
+    with pytest.raises(SpecError, match=re.escape(f"target_sampler: {message}")):
+        regpipe.Pipeline(target_sampler={"name": "voxel", "size": 0.01}, registry=plugin_registry)
+    assert plugin_registry.lookup("sampler", "regpipe:voxel").plugin == "builtin-samplers"
+    assert plugin_registry.lookup("sampler", "regpipe-testplugin:voxel").plugin == "testplugin-clash"
+    assert plugin_registry.lookup("sampler", "Regpipe_Testplugin:voxel").plugin == "testplugin-clash"  # as pip compares
+    built = plugin_registry.create("sampler", "regpipe:voxel(size=0.01)")
+    assert len(built.sample(bunny, np.random.default_rng(0))) < len(bunny)
+    assert isinstance(plugin_registry.create("sampler", "regpipe-testplugin:voxel"), IdentitySampler)
+    # a name only one distribution gives stays bare, and may be qualified too
+    assert plugin_registry.lookup("sampler", "regpipe-testplugin:clash-fresh").plugin == "testplugin-clash"
     assert plugin_registry.lookup("sampler", "clash-fresh").plugin == "testplugin-clash"
+    with pytest.raises(SpecError, match="'regpipe' provides no sampler 'clash-fresh'; use one of "
+                                        "'regpipe-testplugin:clash-fresh'"):
+        plugin_registry.lookup("sampler", "regpipe:clash-fresh")
+    names = plugin_registry.names("sampler")
+    assert {"regpipe:voxel", "regpipe-testplugin:voxel", "clash-fresh"} <= set(names) and "voxel" not in names
+
+
+def test_one_distribution_gives_a_name_once():
+    registry = Registry()
+    registry.add(Component("sampler", "twice", IdentitySampler), plugin="a", distribution="dist-one")
+    with pytest.raises(PluginError, match="already provided by plugin 'a' of the same distribution"):
+        registry.add(Component("sampler", "twice", IdentitySampler), plugin="b", distribution="dist_one")
+    registry.add(Component("sampler", "twice", IdentitySampler), plugin="c", distribution="dist-two")
+    assert registry.lookup("sampler", "dist-two:twice").plugin == "c"
+
+
+def test_cli_names_the_clash_and_takes_the_qualified_spelling(testplugin_path, tmp_path):
+    env = {"PYTHONPATH": os.pathsep.join([str(testplugin_path), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "thin.ply"
+    bare = run_cli("sample", "dataset:stanford-bunny", "--sampler", "voxel(size=0.01)", "--output", str(out), env=env)
+    assert bare.returncode == 2 and not out.exists()
+    assert "'regpipe:voxel' or 'regpipe-testplugin:voxel'" in bare.stderr
+    picked = run_cli("sample", "dataset:stanford-bunny", "--sampler", "regpipe:voxel(size=0.01)",
+                     "--output", str(out), "--json", env=env)
+    assert picked.returncode == 0, picked.stderr
+    assert json.loads(picked.stdout)["output_points"] < 35947
+
+
+def test_bench_configs_take_qualified_names(tmp_path):
+    from regpipe.bench.config import load_config
+
+    path = tmp_path / "bench.toml"
+    path.write_text('''
+[[problems]]
+name = "p"
+type = "synthetic"
+dataset = "stanford-bunny"
+[pipelines.q]
+sampler = "regpipe-testplugin:voxel"
+registrar = { name = "regpipe:icp", max_iterations = 5 }
+''')
+    config = load_config(path)
+    assert str(config.pipeline("q").sampler) == "regpipe-testplugin:voxel"
+    assert str(config.pipeline("q").registrar) == "regpipe:icp(max_iterations=5)"
+
+
+class OldStyleIndex:
+    """An index written before hints: build returns itself, query has no hint parameter."""
+
+    def build(self, points):
+        from scipy.spatial import cKDTree
+
+        self.tree = cKDTree(points)
+        return self
+
+    def query(self, points, max_distance=None):
+        bound = np.inf if max_distance is None else max_distance
+        distances, rows = self.tree.query(points, distance_upper_bound=bound)
+        rows = rows.astype(np.int64)
+        rows[~np.isfinite(distances)] = -1
+        return distances, rows
+
+
+def test_an_index_without_hints_is_adapted_so_no_caller_tests_for_it(bunny):
+    from conftest import moved
+
+    registry = regpipe.default_registry()
+    registry_adapted = registry.resolve("index", OldStyleIndex())
+    assert isinstance(registry_adapted, registry_module.LegacyIndex)
+    built = registry_adapted.build(bunny.points)
+    distances, rows = built.query(bunny.points[:10], None, hint=np.zeros(10, np.int64))  # the hint is dropped
+    assert np.array_equal(rows, np.arange(10)) and np.allclose(distances, 0.0)
+    truth = moved(10.0, 0.01, bunny.diagonal)
+    report = regpipe.Pipeline(index=OldStyleIndex()).run(bunny, bunny.transformed(truth), ground_truth=truth)
+    assert report.error.rotation_deg < 1e-6
 
 
 def test_component_breaking_its_protocol(plugin_registry, bunny):
@@ -108,6 +218,7 @@ def test_python_registration_and_aliases():
     assert isinstance(registry.create("sampler", "mine"), IdentitySampler)
     with pytest.raises(PluginError, match="already provided"):
         registry.add(Component("sampler", "mine", IdentitySampler))
+    assert registry.lookup("sampler", "python:mine").component.name == "mine"  # no distribution: its plugin's name
 
     class Plugin:
         @regpipe.hookimpl
@@ -144,7 +255,24 @@ def test_cli_lists_plugins_with_status(testplugin_path):
     assert builtins() <= set(ok)
     assert ok[("sampler", "every-kth")]["distribution"] == "regpipe-testplugin"
     broken = {r["name"]: r for r in rows if r["status"] == "broken"}
-    assert {"testplugin-broken-import", "testplugin-broken-hook", "testplugin-clash", "testplugin-lazy"} <= set(broken)
+    assert {"testplugin-broken-import", "testplugin-broken-hook", "testplugin-lazy"} <= set(broken)
+    shared = {r["qualified_name"] for r in rows if r["shared"]}
+    assert {"regpipe:voxel", "regpipe-testplugin:voxel"} <= shared
+    assert ok[("sampler", "every-kth")]["parameters"] == [
+        {"name": "k", "type": "int", "required": False, "default": 2, "doc": ""}]
+    icp = {q["name"]: q for q in ok[("registrar", "icp")]["parameters"]}
+    assert icp["max_iterations"] == {"name": "max_iterations", "type": "int", "required": False, "default": 30,
+                                     "doc": "iteration limit"}
+    assert icp["max_correspondence_distance"]["type"] == "float | None"
+    voxel = next(r for r in rows if r.get("qualified_name") == "regpipe:voxel")["parameters"]
+    assert voxel == [{"name": "size", "type": "float", "required": True, "default": None, "doc": "voxel edge length"}]
+
+    table = run_cli("plugins", env=env)
+    assert table.returncode == 0, table.stderr
+    assert "max_iterations: int = 30  (iteration limit)" in table.stdout
+    assert "size: float = required  (voxel edge length)" in table.stdout
+    assert "regpipe-testplugin:voxel" in table.stdout
+    assert "broken plugins" in table.stdout and "testplugin-broken-hook" in table.stdout
     assert all(r["error"] for r in broken.values())
 
     off = run_cli("plugins", "--json", env={**env, "REGPIPE_DISABLE_PLUGIN_AUTOLOAD": "1"})

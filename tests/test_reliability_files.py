@@ -26,7 +26,7 @@ from regpipe import files as files_module
 from regpipe.bench import plots, results
 from regpipe.bench.report import build_report
 from regpipe.bench.summary import summarise, write_csv
-from regpipe.builtins._validators import MAX_SAMPLE_POINTS
+from regpipe.kit.validators import MAX_SAMPLE_POINTS
 from regpipe.cli import main
 from regpipe.io import _CHUNK, MAX_LINE, read_cloud, write_cloud, write_ply
 

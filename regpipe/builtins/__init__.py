@@ -1,1 +1,15 @@
-"""regpipe's built-in components, each module a plugin registered through regpipe's own entry points."""
+"""regpipe's built-in components: each module a plugin, imported by module name (see regpipe.registry).
+
+A new built-in is a module with a ``regpipe_components`` hook, listed here.
+"""
+
+#: Plugin name -> module, in loading order.
+PLUGINS = {
+    "builtin-samplers": "regpipe.builtins.samplers",
+    "builtin-indexes": "regpipe.builtins.indexes",
+    "builtin-icp": "regpipe.builtins.icp",
+    "builtin-lloyd": "regpipe.builtins.lloyd",
+    "builtin-surface": "regpipe.builtins.surface",
+    "builtin-delaunay": "regpipe.builtins.delaunay",
+    "builtin-warm-kdtree": "regpipe.builtins.warm_kdtree",
+}

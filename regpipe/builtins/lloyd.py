@@ -26,7 +26,7 @@ import attrs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regpipe.builtins._validators import (
+from regpipe.kit.validators import (
     MAX_SAMPLE_POINTS, at_least_one, non_negative, point_count, positive, seed_value,
 )
 from regpipe.builtins.surface import triangle_areas

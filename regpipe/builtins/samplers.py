@@ -9,7 +9,7 @@ from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError
 from regpipe.hookspecs import hookimpl
-from regpipe.builtins._validators import at_least_one, open_unit_interval, positive, seed_value
+from regpipe.kit.validators import at_least_one, open_unit_interval, positive, seed_value
 
 
 @attrs.frozen

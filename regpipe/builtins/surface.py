@@ -5,7 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 
-from regpipe.builtins._validators import point_count, seed_value
+from regpipe.kit.validators import point_count, seed_value
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import InputError

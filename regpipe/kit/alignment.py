@@ -14,21 +14,33 @@ class DegenerateCorrespondences(Exception):
     """The pairs do not determine a rotation (all at one point, or on one line)."""
 
 
-def best_fit_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising sum |R s_i + t - t_i|^2 over paired rows; R is a proper rotation.
+def best_fit_transform(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """R, t minimising sum w_i |R s_i + t - t_i|^2 over paired rows; R is a proper rotation.
 
-    Coordinates are centred first, so clouds far from the origin lose no
-    precision.  Raises DegenerateCorrespondences for fewer than 3 pairs or
-    pairs that are all coincident or collinear.  Coplanar pairs are fine: the
-    determinant fix picks the rotation, not the reflection.
+    ``weights`` (default: all 1) are non-negative, one per pair; pairs of
+    weight 0 do not count.  Coordinates are centred first, so clouds far from
+    the origin lose no precision.  Raises DegenerateCorrespondences for fewer
+    than 3 pairs (of weight > 0) or pairs that are all coincident or
+    collinear.  Coplanar pairs are fine: the determinant fix picks the
+    rotation, not the reflection.
     """
+    source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
     if len(source) != len(target):
         raise ValueError(f"paired arrays differ in length: {len(source)} and {len(target)}")
-    if len(source) < 3:
-        raise DegenerateCorrespondences(f"{len(source)} correspondences, at least 3 are needed")
-    source_mean = source.mean(axis=0)
-    target_mean = target.mean(axis=0)
-    covariance = np.ascontiguousarray((source - source_mean).T @ (target - target_mean))
+    if weights is None:
+        weights = np.ones(len(source))
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (len(source),) or not np.all(weights >= 0) or not np.isfinite(weights).all():
+        raise ValueError(f"weights must be {len(source)} finite numbers >= 0")
+    counted = int(np.count_nonzero(weights))
+    if counted < 3:
+        raise DegenerateCorrespondences(f"{counted} correspondences, at least 3 are needed")
+    total = weights.sum()
+    source_mean = weights @ source / total
+    target_mean = weights @ target / total
+    covariance = np.ascontiguousarray((source - source_mean).T @ ((target - target_mean) * weights[:, None]))
     return fit_from_moments(source_mean, target_mean, covariance)
 
 

@@ -1,18 +1,40 @@
-"""Small named stopping rules for iterative registrars.
+"""Small named stopping rules for iterative registrars, and the reasons they give.
 
-Each checker looks at the two latest iteration states and returns a stop
-reason (a short kebab-case string) or None.  A registrar runs them in order
-and stops at the first reason.
+Each rule looks at the two latest iteration states and returns a
+:class:`StopReason` or None.  A registrar runs them in order and stops at the
+first reason; ``RegistrationResult.stop_reason`` holds its text.
 """
 
 from __future__ import annotations
+
+import enum
 
 import attrs
 import numpy as np
 from numba import njit
 
-#: Reasons a registrar reports in RegistrationResult.stop_reason.
-CONVERGED_REASONS = frozenset({"relative-change", "small-motion"})
+
+class StopReason(str, enum.Enum):
+    """Why an iterative registrar stopped; the value is what results and reports show."""
+
+    RELATIVE_CHANGE = "relative-change"
+    SMALL_MOTION = "small-motion"
+    MAX_ITERATIONS = "max-iterations"
+    TIME_BUDGET = "time-budget"
+    TOO_FEW_CORRESPONDENCES = "too-few-correspondences"
+    DEGENERATE_CORRESPONDENCES = "degenerate-correspondences"
+
+    @property
+    def converged(self) -> bool:
+        """Whether stopping for this reason means the estimate settled (not a limit or a failure)."""
+        return self in CONVERGED_REASONS
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: Reasons that mean convergence (RegistrationResult.converged is True).
+CONVERGED_REASONS = frozenset({StopReason.RELATIVE_CHANGE, StopReason.SMALL_MOTION})
 
 
 @attrs.frozen
@@ -36,11 +58,11 @@ class RelativeChange:
     relative_rmse: float
     relative_fitness: float
 
-    def __call__(self, previous: State, current: State) -> str | None:
+    def __call__(self, previous: State, current: State) -> StopReason | None:
         d_rmse = abs(previous.rmse - current.rmse)
         d_fit = abs(previous.fitness - current.fitness)
         if d_rmse < self.relative_rmse * previous.rmse and d_fit < self.relative_fitness * previous.fitness:
-            return "relative-change"
+            return StopReason.RELATIVE_CHANGE
         return None
 
 
@@ -50,8 +72,8 @@ class SmallMotion:
 
     threshold: float
 
-    def __call__(self, previous: State, current: State) -> str | None:
-        return "small-motion" if current.motion < self.threshold else None
+    def __call__(self, previous: State, current: State) -> StopReason | None:
+        return StopReason.SMALL_MOTION if current.motion < self.threshold else None
 
 
 @attrs.frozen
@@ -60,8 +82,8 @@ class MaxIterations:
 
     count: int
 
-    def __call__(self, previous: State, current: State) -> str | None:
-        return "max-iterations" if current.iteration >= self.count else None
+    def __call__(self, previous: State, current: State) -> StopReason | None:
+        return StopReason.MAX_ITERATIONS if current.iteration >= self.count else None
 
 
 @attrs.frozen
@@ -73,8 +95,8 @@ class TimeBudget:
 
     seconds: float
 
-    def __call__(self, previous: State, current: State) -> str | None:
-        return "time-budget" if current.elapsed >= self.seconds else None
+    def __call__(self, previous: State, current: State) -> StopReason | None:
+        return StopReason.TIME_BUDGET if current.elapsed >= self.seconds else None
 
 
 @njit(cache=True)  # once per iteration: numpy's per-call overhead on 3 x 3 matrices would cost more

@@ -1,0 +1,66 @@
+"""The plugin author's kit: what regpipe's own components are built from, public for everyone's.
+
+regpipe's built-ins use exactly this, and nothing else of regpipe's insides;
+so do the adapters under plugins/.  By concern:
+
+- validators (attrs field validators for parameters): :func:`positive`, :func:`non_negative`,
+  :func:`at_least_one`, :func:`open_unit_interval`, :func:`point_count`, :func:`seed_value`,
+  :func:`thread_count`, and the bounds :data:`MAX_THREADS`, :data:`MAX_SAMPLE_POINTS`.
+- indexes: :func:`check_target`, :func:`check_points`, :func:`check_max_distance`,
+  :func:`check_hint`, :func:`mark_misses` for an index's author; :func:`nearest` (a checked
+  query) and :func:`accepting_hints` for its callers.
+- alignment: :func:`best_fit_transform` (weighted, closed form), :func:`fit_from_moments`,
+  :class:`DegenerateCorrespondences`.
+- convergence: :class:`StopReason`, :class:`State` and the rules :class:`RelativeChange`,
+  :class:`SmallMotion`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
+- the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update`` or ``match``),
+  :class:`Matches`, :func:`move_points`.
+
+Warm-up helpers (tiny clouds to compile kernels on) are in regpipe.warmup;
+conformance checks for a plugin's tests in regpipe.testing.
+"""
+
+from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform, fit_from_moments
+from regpipe.kit.convergence import (
+    CONVERGED_REASONS,
+    MaxIterations,
+    RelativeChange,
+    SmallMotion,
+    State,
+    StopReason,
+    TimeBudget,
+    rms_motion,
+)
+from regpipe.kit.icp import MIN_PAIRS, ICPLoop, Matches, check_rows, move_points
+from regpipe.kit.index_checks import (
+    IgnoringHint,
+    accepting_hints,
+    check_hint,
+    check_max_distance,
+    check_points,
+    check_target,
+    checked_answer,
+    mark_misses,
+    nearest,
+    takes_hint,
+)
+from regpipe.kit.validators import (
+    MAX_SAMPLE_POINTS,
+    MAX_THREADS,
+    at_least_one,
+    non_negative,
+    open_unit_interval,
+    point_count,
+    positive,
+    seed_value,
+    thread_count,
+)
+
+__all__ = [
+    "CONVERGED_REASONS", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
+    "MIN_PAIRS", "Matches", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
+    "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_max_distance", "check_points",
+    "check_rows", "check_target", "checked_answer", "fit_from_moments", "mark_misses", "move_points", "nearest",
+    "non_negative", "open_unit_interval", "point_count", "positive", "rms_motion", "seed_value", "takes_hint",
+    "thread_count",
+]

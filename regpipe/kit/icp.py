@@ -1,0 +1,222 @@
+"""The iterative-closest-point loop, for registrars that pair points and fit a motion to the pairs.
+
+:class:`ICPLoop` runs the loop every ICP variant shares: move the source,
+pair it with the target through the pipeline's index (last iteration's
+answers as hints), fit an update, stop by the named rules of
+regpipe.kit.convergence, and record every iteration's history.  A variant
+subclasses it and overrides what makes it different::
+
+    weigh(matches)   -> per-pair weights: rejection and weighting (trimmed, robust kernels)
+    update(matches)  -> the motion that best aligns the weighted pairs (default: closed-form, Kabsch)
+    match(...)       -> the pairs themselves (the built-in ``icp`` fuses pairing and sums into one pass)
+
+Weighted pairs with weight 0 are rejected: they count neither in the fit
+nor in the rmse and fitness the history records.
+"""
+
+from __future__ import annotations
+
+import time
+
+import attrs
+import numpy as np
+from numba import njit, prange
+
+from regpipe.cloud import PointCloud
+from regpipe.errors import InputError, PluginError
+from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
+from regpipe.kit.convergence import MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget, rms_motion
+from regpipe.kit.index_checks import nearest
+from regpipe.kit.validators import at_least_one, non_negative, positive
+from regpipe.protocols import BuiltIndex
+from regpipe.result import IterationRecord, RegistrationResult
+from regpipe.transform import RigidTransform
+
+#: Fewest pairs that determine a rigid motion.
+MIN_PAIRS = 3
+
+
+@njit(parallel=True, cache=True)
+def move_points(points, rotation, translation, out):
+    """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries)."""
+    for i in prange(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for r in range(3):
+            out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
+
+
+@attrs.frozen
+class Matches:
+    """One iteration's pairs: moved source point i with target row ``rows[i]`` (-1: none).
+
+    ``weights`` (None: every pair counts fully) are in [0, 1] per source
+    point; ``count`` and ``rmse`` are over the pairs kept (a row and a
+    weight > 0), as the history records them.  Subclasses carry what their
+    own ``update`` needs instead of the arrays (see the built-in ``icp``).
+    """
+
+    rows: np.ndarray
+    count: int
+    rmse: float
+    moved: np.ndarray | None = None  # the moved source points, N x 3
+    target: np.ndarray | None = None  # the target's points
+    distances: np.ndarray | None = None
+    weights: np.ndarray | None = None
+
+    def kept(self) -> np.ndarray:
+        """The source rows of the kept pairs."""
+        keep = self.rows >= 0
+        if self.weights is not None:
+            keep &= self.weights > 0
+        return np.flatnonzero(keep)
+
+
+@attrs.frozen(kw_only=True)
+class ICPLoop:
+    """Base class of ICP registrars: the loop, its parameters and stopping rules; subclasses choose pairs and fit.
+
+    Stops at the first of: rmse and fitness change by less than their relative
+    tolerances; an update moves the source points by less than
+    ``min_motion_rel`` times the target diagonal (RMS); ``max_iterations``;
+    ``max_time_s`` seconds spent (checked after each iteration); fewer than 3
+    pairs, or pairs that do not determine a motion (not converged).
+    """
+
+    max_correspondence_distance: float | None = attrs.field(
+        default=None, validator=positive, metadata={"doc": "reject pairs farther apart (None: keep all)"}
+    )
+    max_iterations: int = attrs.field(default=30, validator=at_least_one, metadata={"doc": "iteration limit"})
+    relative_rmse: float = attrs.field(default=1e-6, validator=non_negative, metadata={"doc": "rmse change to stop"})
+    relative_fitness: float = attrs.field(
+        default=1e-6, validator=non_negative, metadata={"doc": "fitness change to stop"}
+    )
+    min_motion_rel: float = attrs.field(
+        default=1e-9,
+        validator=non_negative,
+        metadata={"doc": "stop when an update moves the points less than this (RMS, x target diagonal)"},
+    )
+    max_time_s: float | None = attrs.field(
+        default=None,
+        validator=positive,
+        metadata={"doc": "stop after the iteration that passes this many seconds (None: no limit)"},
+    )
+
+    uses_index = True
+
+    # what variants override ------------------------------------------------------------------------------
+    def match(self, moved: np.ndarray, target: np.ndarray, index: BuiltIndex, hint: np.ndarray | None) -> Matches:
+        """Pair each moved source point with its nearest target point within the distance bound, then weigh."""
+        distances, rows = nearest(index, moved, self.max_correspondence_distance, hint)
+        check_rows(index, rows, len(target))
+        matches = Matches(rows, 0, 0.0, moved, target, distances)
+        weights = self.weigh(matches)
+        if weights is not None:
+            weights = np.asarray(weights, dtype=np.float64)
+            if weights.shape != rows.shape or not np.all((weights >= 0) & (weights <= 1)):  # also catches NaN
+                raise PluginError(f"{type(self).__name__}.weigh must return {len(rows)} weights in [0, 1]")
+        matches = attrs.evolve(matches, weights=weights)
+        kept = matches.kept()
+        rmse = float(np.sqrt(np.mean(distances[kept] ** 2))) if len(kept) else 0.0
+        return attrs.evolve(matches, count=len(kept), rmse=rmse)
+
+    def weigh(self, matches: Matches) -> np.ndarray | None:
+        """Per-pair weights in [0, 1] (0 rejects a pair); None keeps every pair at weight 1."""
+        return None
+
+    def update(self, matches: Matches) -> tuple[np.ndarray, np.ndarray]:
+        """The rotation and translation that best align the kept pairs (weighted least squares, closed form).
+
+        Raises DegenerateCorrespondences when the pairs do not determine a motion.
+        """
+        kept = matches.kept()
+        weights = None if matches.weights is None else matches.weights[kept]
+        return best_fit_transform(matches.moved[kept], matches.target[matches.rows[kept]], weights)
+
+    def stopping_rules(self, target: PointCloud) -> tuple:
+        """The rules checked after each iteration, in order (regpipe.kit.convergence)."""
+        rules = (
+            RelativeChange(self.relative_rmse, self.relative_fitness),
+            SmallMotion(self.min_motion_rel * target.diagonal),
+            MaxIterations(self.max_iterations),
+        )
+        return rules + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
+
+    # the loop ---------------------------------------------------------------------------------------------
+    def register(
+        self, source: PointCloud, target: PointCloud, initial: RigidTransform, index: BuiltIndex | None
+    ) -> RegistrationResult:
+        name = type(self).__name__
+        if index is None:
+            raise InputError(f"{name} needs a neighbour index built on the target")
+        source.require(MIN_PAIRS, f"{name} (source)")
+        target.require(MIN_PAIRS, f"{name} (target)")
+        start = time.perf_counter()
+        src, dst = source.points, target.points
+        rules = self.stopping_rules(target)
+        rotation, translation = initial.rotation.copy(), initial.translation.copy()
+        # The source's centroid and covariance, moved along with it, give every update's motion without a pass
+        # over the points.
+        centre = src.mean(axis=0)
+        spread = np.cov(src, rowvar=False, bias=True) if len(src) > 1 else np.zeros((3, 3))
+        history: list[IterationRecord] = []
+        moved = np.empty_like(src)  # one buffer for every iteration's moved source
+        hint = None  # last iteration's answers start this iteration's searches
+
+        def measure(iteration: int, motion: float = 0.0) -> tuple[State, Matches]:
+            nonlocal hint
+            move_points(src, rotation, translation, moved)
+            matches = self.match(moved, dst, index, hint)
+            hint = matches.rows
+            fitness = matches.count / len(src)
+            transform = RigidTransform.from_rotation_translation(rotation, translation)
+            elapsed = time.perf_counter() - start
+            history.append(IterationRecord(iteration, elapsed, matches.rmse, fitness, matches.count, transform))
+            return State(iteration, matches.rmse, fitness, motion, elapsed), matches
+
+        state, matches = measure(0)
+        stop_reason, note = None, ""
+        while stop_reason is None:
+            if matches.count < MIN_PAIRS:
+                stop_reason = StopReason.TOO_FEW_CORRESPONDENCES
+                note = f"{matches.count} correspondences, at least {MIN_PAIRS} are needed"
+                break
+            try:
+                step_r, step_t = self.update(matches)
+            except DegenerateCorrespondences as exc:
+                stop_reason, note = StopReason.DEGENERATE_CORRESPONDENCES, str(exc)
+                break
+            motion = rms_motion(step_r, step_t, rotation @ centre + translation, rotation @ spread @ rotation.T)
+            rotation, translation = step_r @ rotation, step_r @ translation + step_t
+            previous = state
+            state, matches = measure(previous.iteration + 1, motion)
+            for rule in rules:
+                stop_reason = rule(previous, state)
+                if stop_reason:
+                    break
+        last = history[-1]
+        return RegistrationResult(
+            transform=last.transform,
+            converged=stop_reason.converged,
+            iterations=last.iteration,
+            fitness=last.fitness,
+            inlier_rmse=last.rmse,
+            stop_reason=stop_reason.value,
+            history=history,
+            notes=note,
+        )
+
+    def warm_up(self) -> None:
+        """Run two iterations on a tiny cloud (regpipe.warmup), so a timed run compiles nothing."""
+        from regpipe.warmup import moved, reference_index, tiny_cloud
+
+        cloud = tiny_cloud()
+        target = PointCloud(moved(cloud))
+        # every pair kept whatever the user's bound, so the fit and the motion test run too
+        short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=None)
+        short.register(cloud, target, RigidTransform.identity(), reference_index(target.points))
+
+
+def check_rows(index: BuiltIndex, rows: np.ndarray, targets: int) -> None:
+    """A PluginError naming the index if a row lies outside [-1, targets)."""
+    if len(rows) and (rows.min() < -1 or rows.max() >= targets):
+        raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {targets})")

@@ -1,0 +1,120 @@
+"""Neighbour indexes: argument checks for their authors, answer checks and hint adaptation for their callers.
+
+An index's author checks its arguments with :func:`check_target` (in
+``build``), :func:`check_points`, :func:`check_max_distance` and
+:func:`check_hint` (in ``query``), and marks answers past the bound with
+:func:`mark_misses`.  A caller (a registrar) queries through :func:`nearest`,
+which checks the answer and raises a PluginError naming the index that broke
+its contract.
+"""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+
+from regpipe.errors import InputError, PluginError
+
+
+def check_points(points: np.ndarray, what: str) -> np.ndarray:
+    """Points as a C-contiguous N x 3 float64 array, or InputError."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"{what}: expected an N x 3 array, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise InputError(f"{what}: points must be finite")
+    return points
+
+
+def check_target(points: np.ndarray, what: str) -> np.ndarray:
+    """Target points for ``build``: as check_points, and not empty."""
+    points = check_points(points, what)
+    if not len(points):
+        raise InputError(f"{what}: the target has no points")
+    return points
+
+
+def check_max_distance(max_distance: float | None) -> float:
+    if max_distance is None:
+        return np.inf
+    if not max_distance > 0:  # also rejects NaN
+        raise InputError(f"max_distance must be > 0 or None, got {max_distance!r}")
+    return float(max_distance)
+
+
+def mark_misses(distances: np.ndarray, indices: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """Answers beyond ``bound`` become (inf, -1), as the protocol says; in place."""
+    far = distances > bound
+    distances[far] = np.inf
+    indices[far] = -1
+    return distances, indices
+
+
+def check_hint(hint: np.ndarray | None, queries: int, targets: int) -> np.ndarray | None:
+    """A hint as a length-M int64 array of rows in [-1, targets), or None."""
+    if hint is None:
+        return None
+    hint = np.asarray(hint)
+    if hint.shape != (queries,) or not np.issubdtype(hint.dtype, np.integer):
+        raise InputError(f"hint: expected {queries} integer indices (one per query point), got {hint.dtype} {hint.shape}")
+    hint = np.ascontiguousarray(hint, dtype=np.int64)
+    if len(hint) and (hint.min() < -1 or hint.max() >= targets):
+        raise InputError(f"hint: indices must lie in [-1, {targets}), found {hint.min()}..{hint.max()}")
+    return hint
+
+
+def nearest(index, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
+    """``index.query(points, max_distance, hint=hint)``, its answer checked: (distances, C-contiguous int64 rows).
+
+    A PluginError names the index when the answer has the wrong shapes or
+    dtypes.  Rows outside [-1, targets) are the caller's to catch (it knows
+    the target count; the built-in ICP does so in its single pass).
+    """
+    distances, rows = index.query(points, max_distance, hint=hint)
+    return checked_answer(index, distances, rows, len(points))
+
+
+def checked_answer(index, distances, rows, queries: int) -> tuple[np.ndarray, np.ndarray]:
+    """An index's answer to ``queries`` points as (float64, int64) arrays, or a PluginError naming the index."""
+    name = type(index).__name__
+    distances, rows = np.asarray(distances), np.asarray(rows)
+    if distances.shape != (queries,) or rows.shape != (queries,):
+        raise PluginError(f"index {name} answered {queries} queries with arrays of shapes "
+                          f"{distances.shape} and {rows.shape}")
+    if rows.dtype.kind not in "iu" or distances.dtype.kind != "f":
+        raise PluginError(f"index {name} returned dtypes {distances.dtype} and {rows.dtype}, not float and int")
+    return (np.ascontiguousarray(distances, dtype=np.float64), np.ascontiguousarray(rows, dtype=np.int64))
+
+
+def takes_hint(query) -> bool:
+    """Whether a ``query`` method accepts the ``hint`` keyword (indexes written before hints existed do not)."""
+    try:
+        parameters = inspect.signature(query).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "hint" or p.kind is p.VAR_KEYWORD for p in parameters)
+
+
+class IgnoringHint:
+    """A built index whose ``query`` has no ``hint`` parameter, given one that it ignores.
+
+    :func:`accepting_hints` wraps such indexes, so no caller ever tests for the keyword.
+    """
+
+    def __init__(self, built) -> None:
+        self.wrapped = built
+
+    def query(self, points, max_distance=None, hint=None):
+        return self.wrapped.query(points, max_distance)
+
+    def __getattr__(self, name):  # everything else (query_knn, attributes) is the wrapped index's
+        return getattr(self.wrapped, name)
+
+    def __repr__(self) -> str:
+        return f"IgnoringHint({self.wrapped!r})"
+
+
+def accepting_hints(built):
+    """``built`` itself when its ``query`` takes ``hint``, else :class:`IgnoringHint` around it."""
+    return built if takes_hint(built.query) else IgnoringHint(built)

@@ -1,0 +1,228 @@
+"""regpipe.kit: the public building blocks, and the rule that plugins use nothing else of regpipe's insides."""
+
+import ast
+from pathlib import Path
+
+import attrs
+import numpy as np
+import pytest
+
+import regpipe
+from regpipe import PointCloud, RigidTransform, kit
+from regpipe.errors import InputError, PluginError
+
+from conftest import moved
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path):
+    """(module, names) of every import in a Python file."""
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            yield node.module, [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, []
+
+
+def _plugin_sources():
+    for folder in ("plugins", "examples"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            if "build" not in path.parts and ".egg-info" not in str(path):
+                yield path
+
+
+def test_plugins_and_examples_use_only_the_public_api():
+    offences = []
+    for path in _plugin_sources():
+        for module, names in _imports(path):
+            parts = module.split(".")
+            if parts[0] != "regpipe":
+                continue
+            private = [p for p in parts[1:] if p.startswith("_")] + [n for n in names if n.startswith("_")]
+            if "builtins" in parts or private:
+                offences.append(f"{path.relative_to(ROOT)}: {module} {names}")
+    assert not offences, "\n".join(offences)
+    assert any(True for _ in _plugin_sources())  # the scan saw files
+
+
+def test_builtins_use_the_kit_not_private_copies():
+    for path in sorted((ROOT / "regpipe" / "builtins").glob("*.py")):
+        for module, _ in _imports(path):
+            assert module not in ("regpipe.alignment", "regpipe.builtins.convergence", "regpipe.builtins._validators",
+                                  "regpipe.builtins._index_checks"), f"{path.name} imports {module}"
+
+
+def test_every_public_name_is_exported():
+    assert sorted(kit.__all__) == sorted(set(kit.__all__))
+    for name in kit.__all__:
+        assert getattr(kit, name) is not None
+        assert name in kit.__doc__ or name.isupper() or name in ("check_rows", "checked_answer", "takes_hint",
+                                                                 "IgnoringHint", "MIN_PAIRS", "CONVERGED_REASONS"), name
+
+
+# stop reasons and rules ------------------------------------------------------------------------------------
+def test_stop_reasons_are_strings_that_know_whether_they_mean_convergence():
+    assert kit.StopReason.SMALL_MOTION == "small-motion" and str(kit.StopReason.SMALL_MOTION) == "small-motion"
+    assert {r for r in kit.StopReason if r.converged} == {kit.StopReason.RELATIVE_CHANGE, kit.StopReason.SMALL_MOTION}
+    state = kit.State(3, rmse=1.0, fitness=0.5, motion=0.0, elapsed=2.0)
+    assert kit.MaxIterations(3)(state, state) is kit.StopReason.MAX_ITERATIONS
+    assert kit.TimeBudget(2.0)(state, state) is kit.StopReason.TIME_BUDGET
+    assert kit.SmallMotion(0.0)(state, state) is None  # 0 turns it off
+    assert kit.RelativeChange(1e-6, 1e-6)(state, state) is kit.StopReason.RELATIVE_CHANGE
+
+
+# closed-form fit -----------------------------------------------------------------------------------------------
+def test_weighted_fit_ignores_zero_weight_pairs_and_matches_the_unweighted_fit_on_the_rest():
+    rng = np.random.default_rng(1)
+    source = rng.normal(size=(50, 3))
+    truth = RigidTransform.from_rotvec([0.2, -0.1, 0.4], [1.0, 2.0, -0.5])
+    target = truth.apply(source)
+    target[:10] += rng.normal(size=(10, 3)) * 5  # ten wrong pairs
+    weights = np.r_[np.zeros(10), np.ones(40)]
+    r, t = kit.best_fit_transform(source, target, weights)
+    np.testing.assert_allclose(r, truth.rotation, atol=1e-12)
+    np.testing.assert_allclose(t, truth.translation, atol=1e-12)
+    r2, t2 = kit.best_fit_transform(source[10:], target[10:])
+    np.testing.assert_allclose(r, r2, atol=1e-12)
+    # weights are relative: doubling every one changes nothing
+    r3, _ = kit.best_fit_transform(source, target, 2 * weights)
+    np.testing.assert_allclose(r, r3, atol=1e-12)
+
+
+def test_weighted_fit_refuses_bad_weights_and_too_few_pairs():
+    points = np.random.default_rng(2).normal(size=(6, 3))
+    with pytest.raises(ValueError, match="weights"):
+        kit.best_fit_transform(points, points, np.full(6, -1.0))
+    with pytest.raises(ValueError, match="weights"):
+        kit.best_fit_transform(points, points, np.full(6, np.nan))
+    with pytest.raises(kit.DegenerateCorrespondences, match="2 correspondences"):
+        kit.best_fit_transform(points, points, np.r_[1.0, 1.0, np.zeros(4)])
+
+
+# index helpers -------------------------------------------------------------------------------------------------
+class HintlessBuilt:
+    def query(self, points, max_distance=None):
+        return np.zeros(len(points)), np.zeros(len(points), np.int64)
+
+
+def test_accepting_hints_wraps_only_queries_without_the_keyword():
+    built = HintlessBuilt()
+    wrapped = kit.accepting_hints(built)
+    assert isinstance(wrapped, kit.IgnoringHint) and wrapped.wrapped is built
+    distances, rows = wrapped.query(np.zeros((2, 3)), None, hint=np.array([0, 0]))
+    assert rows.tolist() == [0, 0]
+    good = regpipe.create("index", "kdtree").build(np.eye(3))
+    assert kit.accepting_hints(good) is good
+
+
+def test_nearest_names_an_index_that_breaks_its_contract():
+    class Short:
+        def query(self, points, max_distance=None, hint=None):
+            return np.zeros(1), np.zeros(1, np.int64)
+
+    class Floats:
+        def query(self, points, max_distance=None, hint=None):
+            return np.zeros(len(points)), np.zeros(len(points))
+
+    with pytest.raises(PluginError, match="index Short answered 4 queries with arrays of shapes"):
+        kit.nearest(Short(), np.zeros((4, 3)))
+    with pytest.raises(PluginError, match="index Floats returned dtypes float64 and float64"):
+        kit.nearest(Floats(), np.zeros((4, 3)))
+
+
+def test_argument_checks():
+    assert kit.check_max_distance(None) == np.inf
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="max_distance"):
+            kit.check_max_distance(bad)
+    with pytest.raises(InputError, match="the target has no points"):
+        kit.check_target(np.zeros((0, 3)), "mine build")
+    with pytest.raises(InputError, match="hint: indices must lie in"):
+        kit.check_hint(np.array([5]), 1, 3)
+    distances, rows = kit.mark_misses(np.array([0.1, 2.0]), np.array([3, 4]), 1.0)
+    assert distances[1] == np.inf and rows.tolist() == [3, -1]
+
+
+# the ICP loop ------------------------------------------------------------------------------------------------
+@attrs.frozen(kw_only=True)
+class HalfWeights(kit.ICPLoop):
+    """Weighs every pair 0.5: the fit is the same as with weight 1."""
+
+    def weigh(self, matches):
+        return np.full(len(matches.rows), 0.5)
+
+
+@attrs.frozen(kw_only=True)
+class RejectAll(kit.ICPLoop):
+    def weigh(self, matches):
+        return np.zeros(len(matches.rows))
+
+
+@attrs.frozen(kw_only=True)
+class BadWeights(kit.ICPLoop):
+    def weigh(self, matches):
+        return np.full(len(matches.rows), 2.0)
+
+
+@pytest.fixture(scope="module")
+def pair(bunny):
+    source = bunny.select(np.arange(0, len(bunny), 9))
+    truth = moved(10.0, 0.02, bunny.diagonal)
+    return source, source.transformed(truth), truth
+
+
+def test_the_generic_loop_agrees_with_the_builtin_icp(pair):
+    source, target, truth = pair
+    built = regpipe.create("index", "kdtree").build(target.points)
+    fast = regpipe.create("registrar", "icp(max_iterations=15, relative_rmse=0, relative_fitness=0, min_motion_rel=0)")
+    generic = HalfWeights(max_iterations=15, relative_rmse=0, relative_fitness=0, min_motion_rel=0)
+    a = fast.register(source, target, RigidTransform.identity(), built)
+    b = generic.register(source, target, RigidTransform.identity(), built)
+    assert a.stop_reason == b.stop_reason == "max-iterations" and a.iterations == b.iterations == 15
+    np.testing.assert_allclose(a.transform.matrix, b.transform.matrix, atol=1e-9)
+    for x, y in zip(a.history, b.history):
+        assert x.correspondences == y.correspondences
+        assert x.rmse == pytest.approx(y.rmse, rel=1e-9, abs=1e-15)
+    assert (b.transform @ truth.inverse()).angle_deg < 1.0
+
+
+def test_the_loop_stops_with_a_reason_when_every_pair_is_rejected(pair):
+    source, target, _ = pair
+    result = RejectAll().register(source, target, RigidTransform.identity(),
+                                  regpipe.create("index", "kdtree").build(target.points))
+    assert result.stop_reason == "too-few-correspondences" and not result.converged
+    assert result.fitness == 0.0 and result.iterations == 0 and "0 correspondences" in result.notes
+
+
+def test_the_loop_refuses_weights_outside_0_1(pair):
+    source, target, _ = pair
+    with pytest.raises(PluginError, match=r"BadWeights.weigh must return \d+ weights in \[0, 1\]"):
+        BadWeights().register(source, target, RigidTransform.identity(),
+                              regpipe.create("index", "kdtree").build(target.points))
+
+
+def test_the_loop_needs_an_index(pair):
+    source, target, _ = pair
+    with pytest.raises(InputError, match="HalfWeights needs a neighbour index"):
+        HalfWeights().register(source, target, RigidTransform.identity(), None)
+
+
+def test_the_loop_warms_up_on_its_own():
+    HalfWeights(max_iterations=3).warm_up()  # no index given: the kit brings one
+
+
+def test_a_variant_declares_its_parameters_through_the_base_fields():
+    component = regpipe.Component("registrar", "half", HalfWeights)
+    params = {p.name: p for p in component.params}
+    assert params["max_iterations"].default == 30 and params["max_iterations"].doc == "iteration limit"
+    assert set(params) == {"max_correspondence_distance", "max_iterations", "relative_rmse", "relative_fitness",
+                           "min_motion_rel", "max_time_s"}
+
+
+def test_collinear_pairs_stop_the_loop_as_degenerate():
+    line = PointCloud(np.outer(np.linspace(0.0, 1.0, 30), [1.0, 2.0, 3.0]))
+    result = HalfWeights().register(line, line, RigidTransform.identity(),
+                                    regpipe.create("index", "kdtree").build(line.points))
+    assert result.stop_reason == "degenerate-correspondences" and "collinear" in result.notes

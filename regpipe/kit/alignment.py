@@ -66,3 +66,59 @@ def fit_from_moments(
         rotation = vt.T @ u.T
     translation = target_mean - rotation @ source_mean
     return rotation, translation
+
+
+#: Smallest eigenvalue of the point-to-plane normal equations, relative to the largest, below which the pairs do
+#: not determine all six degrees of freedom (a plane slides within itself, a cylinder turns about its axis).
+PLANE_CONDITION_TOL = 1e-10
+
+
+def point_to_plane_step(
+    source: np.ndarray, target: np.ndarray, normals: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """R, t of one Gauss-Newton step on sum w_i ((R s_i + t - d_i) . n_i)^2 (Chen & Medioni 1991; Low 2004).
+
+    The rotation is linearised about the identity (R ~ I + [w]x), the 6 x 6
+    normal equations solved, and the rotation vector w turned into an exact
+    rotation, so the step is rigid.  ``normals`` are the unit normals n_i at
+    the target points d_i.  Coordinates are centred on the source pairs first.
+    Raises DegenerateCorrespondences for fewer than 6 pairs of weight > 0, or
+    pairs that leave a motion undetermined (all on one plane, a sphere, a
+    cylinder: the smallest eigenvalue of the normal equations is below
+    PLANE_CONDITION_TOL times the largest).
+    """
+    source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    if not (len(source) == len(target) == len(normals)):
+        raise ValueError(f"paired arrays differ in length: {len(source)}, {len(target)} and {len(normals)}")
+    weights = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if weights.shape != (len(source),) or not np.all(weights >= 0) or not np.isfinite(weights).all():
+        raise ValueError(f"weights must be {len(source)} finite numbers >= 0")
+    counted = int(np.count_nonzero(weights))
+    if counted < 6:
+        raise DegenerateCorrespondences(f"{counted} correspondences, at least 6 are needed for point-to-plane")
+    centre = weights @ source / weights.sum()
+    s, d = source - centre, target - centre
+    jacobian = np.hstack([np.cross(s, normals), normals])  # d residual / d (w, t)
+    residuals = np.einsum("ij,ij->i", s - d, normals)
+    a = jacobian.T @ (jacobian * weights[:, None])
+    b = -jacobian.T @ (weights * residuals)
+    eigenvalues = np.linalg.eigvalsh(a)
+    if not (np.isfinite(eigenvalues).all() and eigenvalues[-1] > 0):
+        raise DegenerateCorrespondences("all correspondences coincide")
+    if eigenvalues[0] <= PLANE_CONDITION_TOL * eigenvalues[-1]:
+        raise DegenerateCorrespondences("the correspondences leave a motion undetermined (a plane, sphere or cylinder)")
+    x = np.linalg.solve(a, b)
+    rotation = _rotation_from_vector(x[:3])
+    translation = x[3:] + centre - rotation @ centre  # the step about the centre, written about the origin
+    return rotation, translation
+
+
+def _rotation_from_vector(vector: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: the rotation by |v| radians about v."""
+    angle = float(np.linalg.norm(vector))
+    if angle < 1e-300:
+        return np.eye(3)
+    k = vector / angle
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross

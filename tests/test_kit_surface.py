@@ -1,0 +1,130 @@
+"""regpipe.kit pieces for surface-aware registration: robust kernels, point-to-plane steps, PCA normals."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from regpipe import RigidTransform
+from regpipe.kit.alignment import DegenerateCorrespondences, point_to_plane_step
+from regpipe.kit.normals import orient_towards, pca_normals
+from regpipe.kit.robust import KERNELS, robust_weights
+
+
+# robust kernels ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kernel, expected", [
+    ("none", [1.0, 1.0, 1.0, 1.0]),
+    ("huber", [1.0, 1.0, 0.5, 0.25]),
+    ("cauchy", [1.0, 0.8, 0.2, 1 / 17]),
+    ("geman-mcclure", [1.0, 0.64, 0.04, 1 / 289]),
+    ("tukey", [1.0, 0.5625, 0.0, 0.0]),
+])
+def test_each_kernel_gives_its_irls_weights(kernel, expected):
+    # residuals 0, k/2, 2k and 4k for scale k = 0.5
+    np.testing.assert_allclose(robust_weights(kernel, np.array([0.0, 0.25, 1.0, 2.0]), 0.5), expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_kernel_weights_lie_in_0_1_and_fall_with_the_residual(kernel):
+    residuals = np.linspace(0.0, 10.0, 201)
+    weights = robust_weights(kernel, residuals, 1.0)
+    assert np.all((weights >= 0) & (weights <= 1)) and weights[0] == 1.0
+    assert np.all(np.diff(weights) <= 1e-15)
+    assert robust_weights(kernel, np.array([np.inf]), 1.0)[0] == (1.0 if kernel == "none" else 0.0)
+
+
+def test_kernel_weights_refuse_unknown_kernels_and_bad_scales():
+    with pytest.raises(ValueError, match="unknown robust kernel 'welsch'; known kernels: none, huber"):
+        robust_weights("welsch", np.zeros(3), 1.0)
+    for scale in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="kernel scale"):
+            robust_weights("huber", np.zeros(3), scale)
+
+
+# point-to-plane ------------------------------------------------------------------------------------------------
+def _surface(bunny, step=10):
+    cloud = bunny.select(np.arange(0, len(bunny), step))
+    _, rows = cKDTree(cloud.points).query(cloud.points, k=12)
+    normals, _, valid = pca_normals(cloud.points, rows)
+    assert valid.all()
+    return cloud.points, normals
+
+
+def test_point_to_plane_steps_converge_quadratically_on_known_pairs(bunny):
+    target, normals = _surface(bunny)
+    truth = RigidTransform.from_rotvec([0.05, -0.03, 0.04], [0.003, 0.002, -0.001])
+    source = truth.inverse().apply(target)
+    rotation, translation = np.eye(3), np.zeros(3)
+    errors = []
+    for _ in range(4):
+        step_r, step_t = point_to_plane_step(source @ rotation.T + translation, target, normals)
+        rotation, translation = step_r @ rotation, step_r @ translation + step_t
+        errors.append((RigidTransform.from_rotation_translation(rotation, translation) @ truth.inverse()).angle_deg)
+    assert errors[1] < 1e-3 * errors[0] and errors[-1] < 1e-10
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)  # every step is rigid
+
+
+def test_point_to_plane_weights_silence_wrong_pairs(bunny):
+    target, normals = _surface(bunny)
+    truth = RigidTransform.from_rotvec([0.0, 0.0, 0.0], [0.001, 0.0, 0.0])
+    source = truth.inverse().apply(target)
+    wrong = target.copy()
+    wrong[:50] += 0.05  # fifty pairs moved far off
+    weights = np.r_[np.zeros(50), np.ones(len(target) - 50)]
+    rotation, translation = point_to_plane_step(source, wrong, normals, weights)
+    np.testing.assert_allclose(translation, truth.translation, atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", ["plane", "sphere", "cylinder"])
+def test_point_to_plane_refuses_shapes_that_leave_a_motion_free(shape):
+    rng = np.random.default_rng(3)
+    if shape == "plane":
+        points = np.c_[rng.normal(size=(200, 2)), np.zeros(200)]
+        normals = np.tile([0.0, 0.0, 1.0], (200, 1))
+    else:
+        u = rng.normal(size=(200, 3))
+        if shape == "cylinder":
+            u[:, 2] = 0.0
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        points, normals = u * 2.0, u
+        if shape == "cylinder":
+            points[:, 2] = rng.uniform(-1, 1, 200)
+    with pytest.raises(DegenerateCorrespondences, match="undetermined"):
+        point_to_plane_step(points + 0.01, points, normals)
+
+
+def test_point_to_plane_needs_six_pairs():
+    points = np.random.default_rng(4).normal(size=(5, 3))
+    with pytest.raises(DegenerateCorrespondences, match="5 correspondences, at least 6"):
+        point_to_plane_step(points, points, points / np.linalg.norm(points, axis=1, keepdims=True))
+
+
+# normals -------------------------------------------------------------------------------------------------------
+def test_pca_normals_of_a_plane_are_its_normal_and_covariances_are_plane_like():
+    rng = np.random.default_rng(5)
+    points = np.c_[rng.uniform(-1, 1, size=(300, 2)), np.zeros(300)] @ RigidTransform.from_rotvec([0.3, 0.2, 0]).rotation.T
+    truth = RigidTransform.from_rotvec([0.3, 0.2, 0]).rotation @ [0.0, 0.0, 1.0]
+    _, rows = cKDTree(points).query(points, k=10)
+    normals, covariances, valid = pca_normals(points, rows, epsilon=1e-3)
+    assert valid.all()
+    np.testing.assert_allclose(np.abs(normals @ truth), 1.0, atol=1e-9)
+    for c in covariances[:5]:
+        np.testing.assert_allclose(np.linalg.eigvalsh(c), [1e-3, 1.0, 1.0], atol=1e-9)
+
+
+def test_pca_normals_mark_points_with_too_few_neighbours():
+    points = np.random.default_rng(6).normal(size=(4, 3))
+    rows = np.array([[0, 1, 2], [1, -1, -1], [2, 0, -1], [3, 2, 1]])
+    normals, _, valid = pca_normals(points, rows)
+    assert valid.tolist() == [True, False, False, True]
+    assert not normals[1].any() and np.isfinite(normals).all()
+    with pytest.raises(ValueError, match="rows must lie in"):
+        pca_normals(points, np.array([[0, 9, 1]] * 4))
+
+
+def test_orienting_normals_towards_a_viewpoint():
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(100, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    flipped = u * rng.choice([-1.0, 1.0], size=(100, 1))
+    inward = orient_towards(flipped, u * 2.0, np.zeros(3))
+    np.testing.assert_allclose(inward, -u)

@@ -38,17 +38,13 @@ class BudgetSpent(Exception):
 
 
 class TimedIndex:
-    """Wraps an index: times each query; optionally stops the run once a time budget is spent."""
+    """Wraps a built index: times each query; optionally stops the run once a time budget is spent."""
 
     def __init__(self, inner, budget_s: float | None = None):
         self.inner = inner
         self.budget_s = budget_s
         self.query_s: list[float] = []
         self.started = None
-
-    def build(self, points):
-        self.inner.build(points)
-        return self
 
     def query(self, points, max_distance=None, hint=None):
         if self.budget_s is not None and self.started is not None:
@@ -80,8 +76,7 @@ def icp_spec(diagonal: float) -> str:
 def run_regpipe(source, target, truth, spec: str, budget_s: float | None = None) -> dict:
     icp = regpipe.create("registrar", icp_spec(target.diagonal))
     start = time.perf_counter()
-    index = TimedIndex(regpipe.create("index", spec), budget_s)
-    index.build(target.points)
+    index = TimedIndex(regpipe.create("index", spec).build(target.points), budget_s)
     build_s = time.perf_counter() - start
     try:
         result = icp.register(source, target, regpipe.RigidTransform.identity(), index)

@@ -40,10 +40,8 @@ def test_icp_regpipe(case, spec, prebuilt, built_index, benchmark, measure, meas
     if prebuilt:
         result = measure(icp.register, case.source, case.target, start, built_index(case, spec))
     else:
-        result = measure_fresh(
-            lambda index: icp.register(case.source, case.target, start, index.build(case.target.points)),
-            lambda: regpipe.create("index", spec),
-        )
+        index = regpipe.create("index", spec)  # each build returns a new built index
+        result = measure_fresh(lambda: icp.register(case.source, case.target, start, index.build(case.target.points)))
     assert result.iterations == 1
 
 

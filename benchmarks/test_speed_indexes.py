@@ -32,7 +32,8 @@ def skip_slow_build(case, spec: str) -> None:
 def test_build_regpipe(case, spec, benchmark, measure_fresh):
     skip_slow_build(case, spec)
     benchmark.group = f"index-build {case.name}"
-    measure_fresh(lambda index: index.build(case.target.points), lambda: regpipe.create("index", spec))
+    index = regpipe.create("index", spec)  # its build returns a new built index and leaves it as it was
+    measure_fresh(lambda: index.build(case.target.points))
 
 
 def test_build_open3d_kdtreeflann(case, o3d, benchmark, measure_fresh):

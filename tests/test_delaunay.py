@@ -35,7 +35,8 @@ def assert_exact(index, targets, queries, hint=None):
 )
 def test_triangulates_in_the_dimensions_the_cloud_spans(targets, dimensions):
     index = delaunay(targets)
-    assert index.dimensions == dimensions
+    assert index.dimensions == dimensions and index.targets == len(targets)
+    assert not hasattr(index.index, "dimensions")  # a property of the built index, not of its parameters
     queries = np.random.default_rng(5).normal(scale=2.0, size=(300, 3))
     assert_exact(index, targets, queries)
 

@@ -4,6 +4,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.spatial import cKDTree
 
 import regpipe
+import regpipe.kit
 from regpipe import InputError
 
 # brute(memory_mib=0.01) forces many small batches; warm-kdtree(leafsize=1) a deep tree of single points
@@ -74,17 +75,59 @@ def test_agree_with_reference_on_clouds_with_duplicates(n_targets, n_queries, se
 @pytest.mark.parametrize("spec", ["kdtree", "brute", "delaunay", "warm-kdtree"])
 def test_errors(spec):
     index = regpipe.create("index", spec)
-    with pytest.raises(InputError, match="build"):
-        index.query(np.zeros((1, 3)))
-    with pytest.raises(InputError, match="no points"):
+    assert not hasattr(index, "query")  # nothing to query before a build
+    with pytest.raises(InputError, match="build: the target has no points"):
         index.build(np.zeros((0, 3)))
-    with pytest.raises(InputError, match="N x 3"):
+    with pytest.raises(InputError, match="build: expected an N x 3"):
         index.build(np.zeros((5, 2)))
-    index.build(np.zeros((5, 3)))
-    with pytest.raises(InputError, match="finite"):
-        index.query(np.array([[np.nan, 0.0, 0.0]]))
+    with pytest.raises(InputError, match="build: points must be finite"):
+        index.build(np.full((5, 3), np.inf))
+    built = index.build(np.zeros((5, 3)))
+    with pytest.raises(InputError, match="query: points must be finite"):
+        built.query(np.array([[np.nan, 0.0, 0.0]]))
     with pytest.raises(InputError, match="max_distance"):
-        index.query(np.zeros((1, 3)), max_distance=-1.0)
+        built.query(np.zeros((1, 3)), max_distance=-1.0)
+
+
+BUILT = {"kdtree": "BuiltKDTree", "brute": "BuiltBruteForce", "delaunay": "BuiltDelaunay",
+         "warm-kdtree": "BuiltWarmKDTree"}
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_build_leaves_the_configured_index_as_it_was(spec):
+    """A configured index holds only its parameters: building returns a new object and changes nothing."""
+    import attrs
+
+    index = regpipe.create("index", spec)
+    before = (repr(index), attrs.asdict(index))
+    rng = np.random.default_rng(5)
+    a, b = rng.uniform(-1, 1, size=(800, 3)), rng.normal(size=(300, 3)) + 10.0  # two targets far apart
+    built_a = index.build(a)
+    built_b = index.build(b)
+    assert (repr(index), attrs.asdict(index)) == before
+    assert index == regpipe.create("index", spec)  # equal to a fresh one with the same parameters
+    with pytest.raises(attrs.exceptions.FrozenInstanceError):
+        index.anything = 1
+    assert built_a is not built_b and built_a is not index
+    assert type(built_a).__name__ == BUILT[spec.split("(")[0]]
+    assert (built_a.index, built_a.targets, built_b.targets) == (index, 800, 300)
+    queries = rng.normal(size=(200, 3)) * 3.0
+    for built, targets in ((built_a, a), (built_b, b), (built_a, a)):  # the first still answers after the second
+        d, i = built.query(queries)
+        ref_d, ref_i = reference(targets, queries)
+        np.testing.assert_allclose(d, ref_d, rtol=1e-12, atol=1e-12)
+        assert (i == ref_i).all()
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_built_indexes_are_frozen(spec):
+    import attrs
+
+    built = regpipe.create("index", spec).build(np.eye(3))
+    field = attrs.fields(type(built))[0].name
+    with pytest.raises(attrs.exceptions.FrozenInstanceError):
+        setattr(built, field, None)
+    assert repr(built).startswith(f"{type(built).__name__}(index={built.index!r}, targets=3")
 
 
 @pytest.mark.parametrize("spec", INDEXES)
@@ -179,16 +222,12 @@ def test_bad_hints_are_refused(spec):
         index.query(queries, hint=np.array([0.0, 1.0]))
 
 
-class RecordingIndex:
-    """A real warm-kdtree that also keeps the hints it was given."""
+class Recording:
+    """A real built warm-kdtree that also keeps the hints it was given."""
 
-    def __init__(self):
-        self.inner = regpipe.create("index", "warm-kdtree")
+    def __init__(self, points):
+        self.inner = regpipe.create("index", "warm-kdtree").build(points)
         self.hints = []
-
-    def build(self, points):
-        self.inner.build(points)
-        return self
 
     def query(self, points, max_distance=None, hint=None):
         self.hints.append(None if hint is None else hint.copy())
@@ -196,7 +235,7 @@ class RecordingIndex:
 
 
 class IndexWithoutHints:
-    """An index written against the protocol before hints existed."""
+    """An index written against the protocol before hints existed: ``build`` returns itself, ``query`` has no hint."""
 
     def build(self, points):
         self.tree = cKDTree(points)
@@ -213,10 +252,11 @@ def test_icp_passes_last_iterations_answers_as_hints(bunny):
 
     target = bunny.transformed(moved(10.0, 0.01, bunny.diagonal))
     icp = regpipe.create("registrar", f"icp(max_iterations=5, max_correspondence_distance={0.05 * bunny.diagonal})")
-    index = RecordingIndex().build(target.points)
+    index = Recording(target.points)
     result = icp.register(bunny, target, regpipe.RigidTransform.identity(), index)
     assert index.hints[0] is None
     for hint, record in zip(index.hints[1:], result.history):
         assert hint.shape == (len(bunny),) and np.count_nonzero(hint >= 0) == record.correspondences
-    old = icp.register(bunny, target, regpipe.RigidTransform.identity(), IndexWithoutHints().build(target.points))
+    old_index = regpipe.kit.accepting_hints(IndexWithoutHints().build(target.points))  # what the registry does
+    old = icp.register(bunny, target, regpipe.RigidTransform.identity(), old_index)
     np.testing.assert_allclose(old.transform.matrix, result.transform.matrix, atol=1e-12)

@@ -140,6 +140,16 @@ def test_pipeline_times_warm_up_apart(bunny):
     assert first.to_dict()["timings"]["warmup_s"] == first.timings.warmup_s
 
 
+@pytest.mark.parametrize("spec", ["kdtree", "brute", "warm-kdtree", "delaunay"])
+def test_index_warm_up_builds_its_own_copy_and_leaves_the_index_as_it_was(spec):
+    index = regpipe.create("index", spec)
+    before = repr(index)
+    warmup.warm_up(index)
+    assert repr(index) == before and index == regpipe.create("index", spec) and warmup.is_warm(index)
+    warmup.exercise_index(index)  # builds and queries a separate built index, as often as asked
+    assert repr(index) == before
+
+
 def test_tiny_clouds_are_surfaces():
     cloud, mesh = warmup.tiny_cloud(), warmup.tiny_mesh()
     assert len(np.unique(cloud.points, axis=0)) == len(cloud)

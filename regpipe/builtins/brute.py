@@ -17,8 +17,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from regpipe.builtins._validators import positive
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.validators import positive
+from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target, mark_misses
 from regpipe.warmup import exercise_index
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
@@ -98,8 +98,8 @@ def _resolve(queries, targets, best, best_tile, distances, indices):
         indices[j] = winner
 
 
-@attrs.define
-class BruteForceIndex(Unbuilt):
+@attrs.frozen
+class BruteForceIndex:
     """Exact search by comparing every query with every target point (numba, all cores).
 
     Blocked for cache and vectorised; memory is bounded by ``memory_mib``
@@ -109,30 +109,39 @@ class BruteForceIndex(Unbuilt):
     memory_mib: float = attrs.field(
         default=256.0, validator=positive, metadata={"doc": "bound on the scratch memory of one query call"}
     )
-    _targets: np.ndarray | None = attrs.field(default=None, init=False, repr=False)
-    _columns: tuple[np.ndarray, np.ndarray, np.ndarray] | None = attrs.field(default=None, init=False, repr=False)
 
-    def build(self, points: np.ndarray) -> BruteForceIndex:
+    def build(self, points: np.ndarray) -> BuiltBruteForce:
         points = check_target(points, "brute build")
-        self._targets = points
-        self._columns = tuple(np.ascontiguousarray(points[:, k]) for k in range(3))
-        return self
+        return BuiltBruteForce(self, len(points), points, tuple(np.ascontiguousarray(points[:, k]) for k in range(3)))
+
+    def warm_up(self) -> None:
+        """Compile the build and query kernels (see regpipe.warmup)."""
+        exercise_index(self)
+
+
+@attrs.frozen(eq=False)
+class BuiltBruteForce:
+    """A :class:`BruteForceIndex` built on one target: its points, and each coordinate as a column of its own."""
+
+    index: BruteForceIndex
+    targets: int  # number of target points
+    points: np.ndarray = attrs.field(repr=False)  # N x 3, C-contiguous float64
+    columns: tuple[np.ndarray, np.ndarray, np.ndarray] = attrs.field(repr=False)  # x, y, z, each contiguous
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
-        """Exact 1-NN of each point; ``hint`` is accepted and not needed."""
-        self._require_built(self._targets)
+        """Exact 1-NN of each point; ``hint`` is checked and not needed."""
         queries = check_points(points, "brute query")
         bound = check_max_distance(max_distance)
-        check_hint(hint, len(queries), len(self._targets))
+        check_hint(hint, len(queries), self.targets)
         m = len(queries)
         distances = np.empty(m)
         indices = np.empty(m, dtype=np.int64)
-        n_tiles = -(-len(self._targets) // TILE)
+        n_tiles = -(-self.targets // TILE)
         # Split the targets too when there are too few query blocks to keep every core busy.
         threads = numba.get_num_threads()
         n_splits = int(min(n_tiles, max(1, -(-4 * threads // max(1, -(-m // QUERY_BLOCK))))))
         per_query = 8 * (3 + 2 * n_splits)  # transposed query + best value and tile per split
-        batch = int(self.memory_mib * 2**20 // per_query) // QUERY_BLOCK * QUERY_BLOCK
+        batch = int(self.index.memory_mib * 2**20 // per_query) // QUERY_BLOCK * QUERY_BLOCK
         batch = max(QUERY_BLOCK, batch)
         for start in range(0, m, batch):
             chunk = queries[start : start + batch]
@@ -142,10 +151,6 @@ class BruteForceIndex(Unbuilt):
             queries_t[:, len(chunk) :] = chunk[-1:].T  # padding lanes repeat a real query
             best = np.empty((n_splits, padded))
             best_tile = np.empty((n_splits, padded), dtype=np.int64)
-            _tile_minima(queries_t, *self._columns, n_splits, best, best_tile)
-            _resolve(chunk, self._targets, best, best_tile, distances[start:], indices[start:])
+            _tile_minima(queries_t, *self.columns, n_splits, best, best_tile)
+            _resolve(chunk, self.points, best, best_tile, distances[start:], indices[start:])
         return mark_misses(distances, indices, bound)
-
-    def warm_up(self) -> None:
-        """Compile the build and query kernels (see regpipe.warmup)."""
-        exercise_index(attrs.evolve(self))

@@ -26,8 +26,8 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import Delaunay, QhullError
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target, mark_misses
-from regpipe.builtins._validators import non_negative
+from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.validators import non_negative
 from regpipe.component import Component
 from regpipe.errors import InputError
 from regpipe.hookspecs import hookimpl
@@ -106,7 +106,7 @@ def _walk(sites, indptr, neighbours, seeds, left_out, site_plane, query_plane, q
         distances[j] = math.sqrt(d_v)
 
 
-@attrs.frozen
+@attrs.frozen(eq=False)
 class _Triangulation:
     sites: np.ndarray  # distinct target points, original coordinates
     rows: np.ndarray  # a target row of each site
@@ -224,8 +224,8 @@ def _cold_starts(tri: _Triangulation, queries: np.ndarray) -> np.ndarray:
     return np.full(len(queries), -1, dtype=np.int64)
 
 
-@attrs.define
-class DelaunayIndex(Unbuilt):
+@attrs.frozen
+class DelaunayIndex:
     """Exact 1-NN by greedy walks on scipy's Delaunay triangulation; uses hints as walk starts."""
 
     flat_tolerance: float = attrs.field(
@@ -233,28 +233,37 @@ class DelaunayIndex(Unbuilt):
         validator=[non_negative, attrs.validators.le(MAX_FLAT_TOLERANCE)],
         metadata={"doc": f"thickness (x extent) below which a cloud is triangulated as flat (at most {MAX_FLAT_TOLERANCE:g})"},
     )
-    _tri: _Triangulation | None = attrs.field(default=None, init=False, repr=False)
 
-    def build(self, points: np.ndarray) -> DelaunayIndex:
+    def build(self, points: np.ndarray) -> BuiltDelaunay:
         points = check_target(points, "delaunay build")
-        self._tri = triangulate(points, self.flat_tolerance)
-        return self
+        return BuiltDelaunay(self, len(points), triangulate(points, self.flat_tolerance))
+
+    def warm_up(self) -> None:
+        """Compile the build and query kernels (see regpipe.warmup)."""
+        exercise_index(self)
+
+
+@attrs.frozen(eq=False)
+class BuiltDelaunay:
+    """A :class:`DelaunayIndex` built on one target: its triangulation, walked by each query."""
+
+    index: DelaunayIndex
+    targets: int  # number of target points (rows, duplicates included)
+    triangulation: _Triangulation = attrs.field(repr=False)
 
     @property
     def dimensions(self) -> int:
         """Dimensions the target was triangulated in (3, or fewer for flat clouds)."""
-        self._require_built(self._tri)
-        return self._tri.dimensions
+        return self.triangulation.dimensions
 
     @property
     def left_out(self) -> int:
         """Distinct target points Qhull did not use as vertices (each query checks them directly)."""
-        self._require_built(self._tri)
-        return len(self._tri.left_out)
+        return len(self.triangulation.left_out)
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
-        tri = self._tri
-        self._require_built(tri)
+        """Exact 1-NN of each point; walks start at the hint's vertex, else at the nearest seed."""
+        tri = self.triangulation
         queries = check_points(points, "delaunay query")
         bound = check_max_distance(max_distance)
         hint = check_hint(hint, len(queries), len(tri.start_of_row))
@@ -276,10 +285,6 @@ class DelaunayIndex(Unbuilt):
               tri.stray, queries, start, nearest, distances)
         indices = tri.rows[nearest]
         return mark_misses(distances, indices, bound)
-
-    def warm_up(self) -> None:
-        """Compile the build and query kernels (see regpipe.warmup)."""
-        exercise_index(attrs.evolve(self))
 
 
 @hookimpl

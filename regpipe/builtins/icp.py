@@ -14,8 +14,7 @@ from numba import njit, prange
 from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
-from regpipe.kit import ICPLoop, Matches, fit_from_moments, nearest
-from regpipe.protocols import BuiltIndex
+from regpipe.kit import ICPLoop, Matches, Pairing, fit_from_moments, nearest
 
 
 @njit(parallel=True, cache=True)
@@ -104,8 +103,9 @@ class PointToPointICP(ICPLoop):
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3 correspondences or collinear ones (not converged).
     """
 
-    def match(self, moved: np.ndarray, target: np.ndarray, index: BuiltIndex, hint: np.ndarray | None) -> Matches:
-        _, rows = nearest(index, moved, self.max_correspondence_distance, hint)
+    def match(self, pairing: Pairing) -> Matches:
+        moved, target, index = pairing.moved, pairing.target, pairing.index
+        _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
         # the moments about a point near the clouds: precision far from the origin
         centre = moved[0] if len(moved) else np.zeros(3)
         moments, bad = _pair_moments(moved, target, rows, centre)

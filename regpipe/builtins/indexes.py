@@ -6,37 +6,46 @@ import attrs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
-from regpipe.builtins._validators import at_least_one, thread_count
-from regpipe.builtins.brute import BruteForceIndex
+from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target
+from regpipe.kit.validators import at_least_one, thread_count
+from regpipe.builtins.brute import BruteForceIndex, BuiltBruteForce
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
 
-__all__ = ["KDTreeIndex", "BruteForceIndex", "check_points", "check_max_distance", "check_hint"]
+__all__ = ["KDTreeIndex", "BuiltKDTree", "BruteForceIndex", "BuiltBruteForce"]
 
 
-@attrs.define
-class KDTreeIndex(Unbuilt):
+@attrs.frozen
+class KDTreeIndex:
     """scipy's cKDTree, queried on all cores (hints are not used)."""
 
     leafsize: int = attrs.field(default=16, validator=at_least_one, metadata={"doc": "points per leaf"})
     workers: int = attrs.field(default=-1, validator=thread_count, metadata={"doc": "query threads (-1: all cores)"})
-    _tree: cKDTree | None = attrs.field(default=None, init=False, repr=False)
 
-    def build(self, points: np.ndarray) -> KDTreeIndex:
+    def build(self, points: np.ndarray) -> BuiltKDTree:
         points = check_target(points, "kdtree build")
         # balanced_tree=False builds by sliding midpoint: several times faster, same answers.
-        self._tree = cKDTree(points, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False)
-        return self
+        tree = cKDTree(points, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False)
+        return BuiltKDTree(self, len(points), tree)
+
+
+@attrs.frozen(eq=False)
+class BuiltKDTree:
+    """A :class:`KDTreeIndex` built on one target: the cKDTree, queried with the index's ``workers``."""
+
+    index: KDTreeIndex
+    targets: int  # number of target points
+    tree: cKDTree = attrs.field(repr=False)
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
-        self._require_built(self._tree)
+        """Exact 1-NN of each point; ``hint`` is checked and not used."""
         points = check_points(points, "kdtree query")
         bound = check_max_distance(max_distance)
-        check_hint(hint, len(points), self._tree.n)
-        distances, indices = self._tree.query(points, k=1, distance_upper_bound=bound, workers=self.workers)
+        tree = self.tree
+        check_hint(hint, len(points), tree.n)
+        distances, indices = tree.query(points, k=1, distance_upper_bound=bound, workers=self.index.workers)
         indices = indices.astype(np.int64, copy=False)
-        indices[indices == self._tree.n] = -1
+        indices[indices == tree.n] = -1
         return distances, indices
 
 

@@ -17,7 +17,7 @@ class IdentitySampler:
     """Keep every point (faces included)."""
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
-        return cloud
+        return attrs.evolve(cloud)  # a new cloud, as every sampler returns; its read-only arrays are shared, not copied
 
 
 @attrs.frozen

@@ -22,8 +22,8 @@ import attrs
 import numpy as np
 from numba import njit, prange
 
-from regpipe.builtins._index_checks import Unbuilt, check_hint, check_max_distance, check_points, check_target
-from regpipe.builtins._validators import at_least_one
+from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target
+from regpipe.kit.validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
 from regpipe.warmup import exercise_index
@@ -338,35 +338,52 @@ def _nearest(sorted_points, boxes, cells, frames, split_dim, split_value, depth,
     return best, best2
 
 
-@attrs.define
-class WarmKDTreeIndex(Unbuilt):
+@attrs.frozen
+class WarmKDTreeIndex:
     """kd-tree with tight node boxes (numba, all cores); uses hints as starting bounds."""
 
     leafsize: int = attrs.field(default=16, validator=at_least_one, metadata={"doc": "points per leaf (at most)"})
-    _tree: tuple | None = attrs.field(default=None, init=False, repr=False)
 
-    def build(self, points: np.ndarray) -> WarmKDTreeIndex:
+    def build(self, points: np.ndarray) -> BuiltWarmKDTree:
         points = check_target(points, "warm-kdtree build")
         depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
         order, leaf_of, boxes, cells, split_dim, split_value, sorted_points = _build(points, depth)
         frames = _oriented_boxes(sorted_points, depth)
-        self._tree = (sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
-        return self
-
-    def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
-        self._require_built(self._tree)
-        queries = check_points(points, "warm-kdtree query")
-        bound = check_max_distance(max_distance)
-        hint = check_hint(hint, len(queries), len(self._tree[0]))
-        distances = np.empty(len(queries))
-        indices = np.empty(len(queries), dtype=np.int64)
-        no_hint = np.empty(0, dtype=np.int64)
-        _query(*self._tree, queries, bound, no_hint if hint is None else hint, distances, indices)
-        return distances, indices
+        return BuiltWarmKDTree(self, len(points), sorted_points, order, leaf_of, boxes, cells, frames, split_dim,
+                               split_value, depth)
 
     def warm_up(self) -> None:
         """Compile the build and query kernels (see regpipe.warmup)."""
-        exercise_index(attrs.evolve(self))
+        exercise_index(self)
+
+
+@attrs.frozen(eq=False)
+class BuiltWarmKDTree:
+    """A :class:`WarmKDTreeIndex` built on one target: the complete tree, as the arrays ``_build`` makes."""
+
+    index: WarmKDTreeIndex
+    targets: int  # number of target points
+    sorted_points: np.ndarray = attrs.field(repr=False)  # the target rows in leaf order
+    order: np.ndarray = attrs.field(repr=False)  # target row of each sorted point
+    leaf_of: np.ndarray = attrs.field(repr=False)  # leaf of each target row (where hints start)
+    boxes: np.ndarray = attrs.field(repr=False)  # per node: the box of its points
+    cells: np.ndarray = attrs.field(repr=False)  # per node: the box its ancestors' splits cut out
+    frames: np.ndarray = attrs.field(repr=False)  # per leaf: the box along its points' principal axes
+    split_dim: np.ndarray = attrs.field(repr=False)
+    split_value: np.ndarray = attrs.field(repr=False)
+    depth: int = attrs.field(repr=False)  # levels below the root: 2**depth leaves
+
+    def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
+        """Exact 1-NN of each point; a hint's leaf is where its search starts."""
+        queries = check_points(points, "warm-kdtree query")
+        bound = check_max_distance(max_distance)
+        hint = check_hint(hint, len(queries), self.targets)
+        distances = np.empty(len(queries))
+        indices = np.empty(len(queries), dtype=np.int64)
+        no_hint = np.empty(0, dtype=np.int64)
+        _query(self.sorted_points, self.order, self.leaf_of, self.boxes, self.cells, self.frames, self.split_dim,
+               self.split_value, self.depth, queries, bound, no_hint if hint is None else hint, distances, indices)
+        return distances, indices
 
 
 @hookimpl

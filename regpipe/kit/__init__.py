@@ -13,8 +13,8 @@ so do the adapters under plugins/.  By concern:
   :class:`DegenerateCorrespondences`.
 - convergence: :class:`StopReason`, :class:`State` and the rules :class:`RelativeChange`,
   :class:`SmallMotion`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
-- the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update`` or ``match``),
-  :class:`Matches`, :func:`move_points`.
+- the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``),
+  :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
 Warm-up helpers (tiny clouds to compile kernels on) are in regpipe.warmup;
 conformance checks for a plugin's tests in regpipe.testing.
@@ -31,7 +31,7 @@ from regpipe.kit.convergence import (
     TimeBudget,
     rms_motion,
 )
-from regpipe.kit.icp import MIN_PAIRS, ICPLoop, Matches, check_rows, move_points
+from regpipe.kit.icp import MIN_PAIRS, ICPLoop, Matches, Pairing, check_rows, move_points
 from regpipe.kit.index_checks import (
     IgnoringHint,
     accepting_hints,
@@ -58,7 +58,7 @@ from regpipe.kit.validators import (
 
 __all__ = [
     "CONVERGED_REASONS", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
-    "MIN_PAIRS", "Matches", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
+    "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
     "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "rms_motion", "seed_value", "takes_hint",

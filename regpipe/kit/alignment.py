@@ -103,6 +103,16 @@ def point_to_plane_step(
     residuals = np.einsum("ij,ij->i", s - d, normals)
     a = jacobian.T @ (jacobian * weights[:, None])
     b = -jacobian.T @ (weights * residuals)
+    return solve_linearised(a, b, centre)
+
+
+def solve_linearised(a: np.ndarray, b: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R, t from the 6 x 6 normal equations ``a x = b`` of a step linearised about ``centre``.
+
+    x = (rotation vector, translation) in coordinates centred on ``centre``; the
+    rotation is made exact (Rodrigues) and the step written about the origin.
+    Raises DegenerateCorrespondences when ``a`` leaves a motion undetermined.
+    """
     eigenvalues = np.linalg.eigvalsh(a)
     if not (np.isfinite(eigenvalues).all() and eigenvalues[-1] > 0):
         raise DegenerateCorrespondences("all correspondences coincide")

@@ -9,6 +9,7 @@ subclasses it and overrides what makes it different::
     weigh(matches)   -> per-pair weights: rejection and weighting (trimmed, robust kernels)
     update(matches)  -> the motion that best aligns the weighted pairs (default: closed-form, Kabsch)
     match(...)       -> the pairs themselves (the built-in ``icp`` fuses pairing and sums into one pass)
+    prepare(...)     -> what is computed once per registration (normals, covariances), handed to match
 
 Weighted pairs with weight 0 are rejected: they count neither in the fit
 nor in the rmse and fitness the history records.
@@ -17,6 +18,7 @@ nor in the rmse and fitness the history records.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import attrs
 import numpy as np
@@ -43,6 +45,19 @@ def move_points(points, rotation, translation, out):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         for r in range(3):
             out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
+
+
+@attrs.frozen
+class Pairing:
+    """What ``match`` pairs in one iteration: the source under the current estimate, and the target."""
+
+    moved: np.ndarray  # the source points moved by the estimate, N x 3 (a buffer the loop reuses)
+    rotation: np.ndarray  # the current estimate
+    translation: np.ndarray
+    target: np.ndarray  # the target's points
+    index: BuiltIndex  # built on them
+    hint: np.ndarray | None  # last iteration's rows, None at iteration 0
+    prepared: Any = None  # what prepare() returned
 
 
 @attrs.frozen
@@ -104,9 +119,17 @@ class ICPLoop:
     uses_index = True
 
     # what variants override ------------------------------------------------------------------------------
-    def match(self, moved: np.ndarray, target: np.ndarray, index: BuiltIndex, hint: np.ndarray | None) -> Matches:
+    def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Any:
+        """What the variant needs once per registration (normals, covariances); handed to ``match`` as ``prepared``.
+
+        Runs inside the registration's time, before iteration 0.  Default: nothing.
+        """
+        return None
+
+    def match(self, pairing: Pairing) -> Matches:
         """Pair each moved source point with its nearest target point within the distance bound, then weigh."""
-        distances, rows = nearest(index, moved, self.max_correspondence_distance, hint)
+        moved, target, index = pairing.moved, pairing.target, pairing.index
+        distances, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
         check_rows(index, rows, len(target))
         matches = Matches(rows, 0, 0.0, moved, target, distances)
         weights = self.weigh(matches)
@@ -153,6 +176,7 @@ class ICPLoop:
         start = time.perf_counter()
         src, dst = source.points, target.points
         rules = self.stopping_rules(target)
+        prepared = self.prepare(source, target, index)
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
         # The source's centroid and covariance, moved along with it, give every update's motion without a pass
         # over the points.
@@ -165,7 +189,7 @@ class ICPLoop:
         def measure(iteration: int, motion: float = 0.0) -> tuple[State, Matches]:
             nonlocal hint
             move_points(src, rotation, translation, moved)
-            matches = self.match(moved, dst, index, hint)
+            matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, prepared))
             hint = matches.rows
             fitness = matches.count / len(src)
             transform = RigidTransform.from_rotation_translation(rotation, translation)

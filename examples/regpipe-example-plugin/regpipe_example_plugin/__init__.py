@@ -1,1 +1,1 @@
-"""An example regpipe plugin: one sampler, farthest-point sampling in numpy."""
+"""An example regpipe plugin: a farthest-point sampler in numpy and a trimmed-ICP registrar on regpipe.kit."""

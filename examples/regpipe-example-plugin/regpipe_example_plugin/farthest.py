@@ -5,6 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 import regpipe
+from regpipe.kit import point_count
 
 
 @attrs.frozen
@@ -15,7 +16,7 @@ class FarthestPointSampler:
     the input.  Costs n passes over the cloud.
     """
 
-    n: int = attrs.field(validator=attrs.validators.ge(1), metadata={"doc": "points to keep"})
+    n: int = attrs.field(validator=point_count, metadata={"doc": "points to keep"})
 
     def sample(self, cloud: regpipe.PointCloud, rng: np.random.Generator) -> regpipe.PointCloud:
         cloud.require(1, "farthest-point sampling")
@@ -38,4 +39,4 @@ def _squared_distances(points: np.ndarray, point: np.ndarray) -> np.ndarray:
 
 @regpipe.hookimpl
 def regpipe_components():
-    return [regpipe.Component("sampler", "farthest-point", FarthestPointSampler)]
+    return [regpipe.Component("sampler", "example-farthest-point", FarthestPointSampler)]

@@ -19,9 +19,8 @@ from kiss_icp.mapping import VoxelHashMap
 from kiss_icp.registration import Registration
 from kiss_icp.voxelization import voxel_down_sample
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
+from regpipe.kit import MAX_THREADS, at_least_one, positive
 from scipy.spatial import cKDTree
-
-_positive = attrs.validators.optional(attrs.validators.gt(0))
 
 NOTES = (
     "KISS-ICP returns only the pose: the iteration count, whether it met convergence_criterion or ran "
@@ -53,33 +52,34 @@ class KissICP:
     """KISS-ICP's point-to-map ICP (robust kernel, voxel hash map) with a fixed correspondence threshold."""
 
     voxel_size: float | None = attrs.field(
-        default=None, validator=_positive, metadata={"doc": "map voxel edge (None: 1% of the target's diagonal)"}
+        default=None, validator=positive, metadata={"doc": "map voxel edge (None: 1% of the target's diagonal)"}
     )
     max_points_per_voxel: int = attrs.field(
-        default=20, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
+        default=20, validator=[at_least_one, attrs.validators.le(C_INT_MAX)],
         metadata={"doc": "target points kept per map voxel"},
     )
     max_correspondence_distance: float | None = attrs.field(
         default=None,
-        validator=_positive,
+        validator=positive,
         metadata={"doc": "reject pairs farther apart (None: 6 x voxel_size, 3 x KISS-ICP's initial threshold)"},
     )
     kernel: float | None = attrs.field(
         default=None,
-        validator=_positive,
+        validator=positive,
         metadata={"doc": "scale of the Geman-McClure kernel (None: max_correspondence_distance / 3)"},
     )
     max_iterations: int = attrs.field(
-        default=500, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
+        default=500, validator=[at_least_one, attrs.validators.le(C_INT_MAX)],
         metadata={"doc": "iteration limit"},
     )
     convergence_criterion: float = attrs.field(
-        default=1e-4, validator=attrs.validators.gt(0), metadata={"doc": "stop when the update's norm is below this"}
+        default=1e-4, validator=positive, metadata={"doc": "stop when the update's norm is below this"}
     )
     num_threads: int | None = attrs.field(
         default=None,
-        validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(1024)]),
-        metadata={"doc": "threads (None: all cores; at most 1024)"},
+        # not regpipe.kit.thread_count, whose -1 means all cores: here None does
+        validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)]),
+        metadata={"doc": f"threads (None: all cores; at most {MAX_THREADS})"},
     )
 
     uses_index = False  # KISS-ICP searches its own voxel hash map

@@ -63,9 +63,10 @@ def test_plugins_lists_the_registrar_ok_with_its_parameters(cli_results):
     rows = {(r["kind"], r["name"]): r for r in listing(cli_results["plugins"])}
     row = rows[("registrar", "kiss-icp")]
     assert (row["status"], row["distribution"], row["version"], row["plugin"]) == ("ok", DISTRIBUTION, "0.1.0", PLUGIN)
-    assert row["parameters"] == {
+    assert {q["name"]: q["default"] for q in row["parameters"]} == {
         "voxel_size": None, "max_points_per_voxel": 20, "max_correspondence_distance": None, "kernel": None,
         "max_iterations": 500, "convergence_criterion": 1e-4, "num_threads": None}
+    assert all(q["doc"] for q in row["parameters"])  # every parameter documented
 
 
 def test_registrar_aligns_the_moved_bunny_through_the_cli(cli_results):

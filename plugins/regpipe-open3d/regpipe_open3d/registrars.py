@@ -15,14 +15,13 @@ import math
 import attrs
 import numpy as np
 from regpipe import PointCloud, RegistrationResult, RigidTransform
+from regpipe.kit import at_least_one, non_negative, positive
 
 from regpipe_open3d._clouds import to_open3d
 from regpipe_open3d._library import o3d
 
-_positive = attrs.validators.optional(attrs.validators.gt(0))
 #: Open3D takes the iteration count as a C int: larger values would overflow in the binding, not fail cleanly.
 C_INT_MAX = 2**31 - 1
-_non_negative = attrs.validators.ge(0)
 
 NOTES = (
     "Open3D's registration API reports only the final estimate: the iteration count, whether it stopped on "
@@ -35,14 +34,14 @@ class _Open3DICP:
     """What every Open3D ICP variant shares: the parameters of regpipe's icp and the result conversion."""
 
     max_correspondence_distance: float | None = attrs.field(
-        default=None, validator=_positive, metadata={"doc": "reject pairs farther apart (None: keep all)"}
+        default=None, validator=positive, metadata={"doc": "reject pairs farther apart (None: keep all)"}
     )
     max_iterations: int = attrs.field(
-        default=30, validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)], metadata={"doc": "iteration limit"}
+        default=30, validator=[at_least_one, attrs.validators.le(C_INT_MAX)], metadata={"doc": "iteration limit"}
     )
-    relative_rmse: float = attrs.field(default=1e-6, validator=_non_negative, metadata={"doc": "rmse change to stop"})
+    relative_rmse: float = attrs.field(default=1e-6, validator=non_negative, metadata={"doc": "rmse change to stop"})
     relative_fitness: float = attrs.field(
-        default=1e-6, validator=_non_negative, metadata={"doc": "fitness change to stop"}
+        default=1e-6, validator=non_negative, metadata={"doc": "fitness change to stop"}
     )
 
     uses_index = False  # Open3D builds its own KD-tree on the target
@@ -123,7 +122,7 @@ class Open3DGeneralizedICP(_Open3DICP):
         default=20, validator=attrs.validators.ge(3), metadata={"doc": "neighbours per point covariance"}
     )
     epsilon: float = attrs.field(
-        default=1e-3, validator=attrs.validators.gt(0), metadata={"doc": "regularisation of the covariances"}
+        default=1e-3, validator=positive, metadata={"doc": "regularisation of the covariances"}
     )
 
     label = "open3d-gicp"

@@ -5,17 +5,10 @@ from __future__ import annotations
 import attrs
 import numpy as np
 from regpipe import InputError, PointCloud
+from regpipe.kit import at_least_one, open_unit_interval, positive
 
 from regpipe_open3d._clouds import from_open3d, to_open3d
 from regpipe_open3d._library import o3d
-
-_positive = attrs.validators.gt(0)
-
-
-def _ratio(instance, attribute, value) -> None:
-    if value is not None and not 0.0 < value <= 1.0:
-        raise ValueError(f"parameter 'ratio' must lie in (0, 1], got {value!r}")
-
 
 class _CountOrRatio:
     """Samplers that keep n points or a ratio of them (exactly one given)."""
@@ -32,7 +25,7 @@ class _CountOrRatio:
 class Open3DVoxelSampler:
     """Open3D's voxel_down_sample: one point per occupied voxel, at the centroid (normals averaged)."""
 
-    size: float = attrs.field(validator=_positive, metadata={"doc": "voxel edge length"})
+    size: float = attrs.field(validator=positive, metadata={"doc": "voxel edge length"})
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
         cloud.require(1, "open3d-voxel sampling")
@@ -54,11 +47,9 @@ class Open3DRandomSampler(_CountOrRatio):
     generator the pipeline passes (or from ``seed``), so runs repeat.
     """
 
-    n: int | None = attrs.field(
-        default=None, validator=attrs.validators.optional(attrs.validators.ge(1)), metadata={"doc": "points to keep"}
-    )
+    n: int | None = attrs.field(default=None, validator=at_least_one, metadata={"doc": "points to keep"})
     ratio: float | None = attrs.field(
-        default=None, validator=_ratio, metadata={"doc": "fraction of points to keep"}
+        default=None, validator=open_unit_interval, metadata={"doc": "fraction of points to keep"}
     )
     seed: int | None = attrs.field(
         default=None,
@@ -82,11 +73,9 @@ class Open3DRandomSampler(_CountOrRatio):
 class Open3DFarthestSampler(_CountOrRatio):
     """Open3D's farthest_point_down_sample: each next point is the one farthest from those kept."""
 
-    n: int | None = attrs.field(
-        default=None, validator=attrs.validators.optional(attrs.validators.ge(1)), metadata={"doc": "points to keep"}
-    )
+    n: int | None = attrs.field(default=None, validator=at_least_one, metadata={"doc": "points to keep"})
     ratio: float | None = attrs.field(
-        default=None, validator=_ratio, metadata={"doc": "fraction of points to keep"}
+        default=None, validator=open_unit_interval, metadata={"doc": "fraction of points to keep"}
     )
     start_index: int | None = attrs.field(
         default=None,

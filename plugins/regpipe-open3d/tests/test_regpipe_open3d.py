@@ -84,8 +84,10 @@ def test_plugins_lists_every_component_ok_with_distribution_and_version(cli_resu
     for key in COMPONENTS:
         assert rows[key]["status"] == "ok"
         assert (rows[key]["distribution"], rows[key]["version"], rows[key]["plugin"]) == (DISTRIBUTION, "0.1.0", PLUGIN)
-    assert rows[("registrar", "open3d-icp")]["parameters"] == {
+    parameters = rows[("registrar", "open3d-icp")]["parameters"]
+    assert {q["name"]: q["default"] for q in parameters} == {
         "max_correspondence_distance": None, "max_iterations": 30, "relative_rmse": 1e-6, "relative_fitness": 1e-6}
+    assert all(q["doc"] for key in COMPONENTS for q in rows[key]["parameters"])  # every parameter documented
 
 
 @pytest.mark.parametrize("name", REGISTRARS)
@@ -135,12 +137,25 @@ def test_kdtree_agrees_with_regpipes_kdtree():
     assert (indices == -1).any() and (indices >= 0).any()  # the bound really cut some
 
 
+def test_kdtree_build_returns_a_new_built_index():
+    index = regpipe.create("index", "open3d-kdtree")
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 5.0
+    built_a, built_b = index.build(a), index.build(b)
+    assert repr(index) == "Open3DKDTreeIndex()" and not hasattr(index, "query")
+    assert (built_a.index, built_a.targets, built_b.targets) == (index, 300, 200)
+    queries = rng.normal(size=(50, 3))
+    for built, targets in ((built_a, a), (built_b, b)):
+        reference = regpipe.create("index", "kdtree").build(targets).query(queries)
+        np.testing.assert_array_equal(built.query(queries)[1], reference[1])
+
+
 def test_kdtree_errors():
     index = regpipe.create("index", "open3d-kdtree")
-    with pytest.raises(InputError, match="call build"):
-        index.query(np.zeros((1, 3)))
     with pytest.raises(InputError, match="N x 3"):
         index.build(np.zeros((4, 2)))
+    with pytest.raises(InputError, match="open3d-kdtree build: the target has no points"):
+        index.build(np.zeros((0, 3)))
     with pytest.raises(InputError, match="max_distance"):
         index.build(np.zeros((4, 3))).query(np.zeros((1, 3)), max_distance=0.0)
 
@@ -236,15 +251,16 @@ def test_regpipe_icp_on_the_open3d_kdtree_matches_it_on_its_own_kdtree(small_pai
 def test_pipeline_builds_no_index_for_open3d_registrars(small_pair):
     source, target, _ = small_pair
 
+    class NeverQueried:
+        def query(self, points, max_distance=None, hint=None):
+            raise AssertionError("not used")
+
     class CountingIndex:
         builds = 0
 
         def build(self, points):
             CountingIndex.builds += 1
-            return self
-
-        def query(self, points, max_distance=None):
-            raise AssertionError("not used")
+            return NeverQueried()
 
     report = regpipe.Pipeline(index=CountingIndex(), registrar="open3d-icp").run(source, target)
     assert CountingIndex.builds == 0 and report.result.fitness == 1.0

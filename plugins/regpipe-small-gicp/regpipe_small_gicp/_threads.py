@@ -5,9 +5,7 @@ from __future__ import annotations
 import os
 
 import attrs
-
-#: small_gicp crashes (segfault) on absurd thread counts; more than this is a typo.
-MAX_THREADS = 1024
+from regpipe.kit import MAX_THREADS  # small_gicp crashes (segfault) on absurd thread counts
 
 
 def all_cores() -> int:
@@ -17,8 +15,16 @@ def all_cores() -> int:
         return os.cpu_count() or 1
 
 
-def threads_field(doc: str = "threads (None: all cores)"):
-    return attrs.field(default=None, validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)]), metadata={"doc": doc})
+#: A thread count: None or 1..MAX_THREADS.
+threads = attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)])
+
+
+def threads_field(doc: str = "threads (None: all cores)", default: int | None = None):
+    """A thread count: None (all cores) or 1..MAX_THREADS.
+
+    Not regpipe.kit.thread_count, whose -1 means all cores: small_gicp's adapters say None for that.
+    """
+    return attrs.field(default=default, validator=threads, metadata={"doc": doc})
 
 
 def resolve(num_threads: int | None) -> int:

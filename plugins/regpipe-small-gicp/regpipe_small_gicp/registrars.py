@@ -18,13 +18,14 @@ import attrs
 import numpy as np
 import small_gicp
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
+from regpipe.kit import at_least_one, non_negative, positive
 
 from regpipe_small_gicp._messages import caught_library_output
+from regpipe_small_gicp._threads import resolve, threads_field
+from regpipe_small_gicp.indexes import nearest
 
 #: small_gicp takes these counts as C ints: larger values would overflow in the binding, not fail cleanly.
 C_INT_MAX = 2**31 - 1
-from regpipe_small_gicp._threads import resolve, threads_field
-from regpipe_small_gicp.indexes import nearest
 
 NOTES = "small_gicp reports its iteration count but no per-iteration history."
 
@@ -34,23 +35,21 @@ class _SmallGICPRegistrar:
     """Parameters and steps shared by the small_gicp registrars."""
 
     max_correspondence_distance: float | None = attrs.field(
-        default=None,
-        validator=attrs.validators.optional(attrs.validators.gt(0)),
-        metadata={"doc": "reject pairs farther apart (None: keep all)"},
+        default=None, validator=positive, metadata={"doc": "reject pairs farther apart (None: keep all)"},
     )
     max_iterations: int = attrs.field(
         default=30,
-        validator=[attrs.validators.ge(1), attrs.validators.le(C_INT_MAX)],
+        validator=[at_least_one, attrs.validators.le(C_INT_MAX)],
         metadata={"doc": "iteration limit (30 as regpipe's icp; small_gicp's own default is 20)"},
     )
     rotation_epsilon: float = attrs.field(
         default=math.radians(0.1),
-        validator=attrs.validators.ge(0),
+        validator=non_negative,
         metadata={"doc": "converged when an update rotates less than this (radians)..."},
     )
     translation_epsilon: float = attrs.field(
         default=1e-3,
-        validator=attrs.validators.ge(0),
+        validator=non_negative,
         metadata={"doc": "...and translates less than this (data units)"},
     )
     num_threads: int | None = threads_field()
@@ -203,7 +202,7 @@ class SmallGICPVoxelizedGICP(_SmallGICPRegistrar):
 
     voxel_resolution: float | None = attrs.field(
         default=None,
-        validator=attrs.validators.optional(attrs.validators.gt(0)),
+        validator=positive,
         metadata={"doc": "edge of the Gaussian voxels (None: 2% of the target's diagonal)"},
     )
     num_neighbors: int = _neighbours_field("neighbours per point covariance")

@@ -6,8 +6,9 @@ import attrs
 import numpy as np
 import small_gicp
 from regpipe import InputError, PointCloud
+from regpipe.kit import positive
 
-from regpipe_small_gicp._threads import MAX_THREADS, resolve
+from regpipe_small_gicp._threads import resolve, threads_field
 
 
 @attrs.frozen
@@ -22,12 +23,8 @@ class SmallGICPVoxelSampler:
     refused (small_gicp would drop those points with a warning each).
     """
 
-    size: float = attrs.field(validator=attrs.validators.gt(0), metadata={"doc": "voxel edge length"})
-    num_threads: int | None = attrs.field(
-        default=1,
-        validator=attrs.validators.optional([attrs.validators.ge(1), attrs.validators.le(MAX_THREADS)]),
-        metadata={"doc": "threads (None: all cores; more than 1 is not repeatable)"},
-    )
+    size: float = attrs.field(validator=positive, metadata={"doc": "voxel edge length"})
+    num_threads: int | None = threads_field("threads (None: all cores; more than 1 is not repeatable)", default=1)
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
         cloud.require(1, "small-gicp-voxel sampling")

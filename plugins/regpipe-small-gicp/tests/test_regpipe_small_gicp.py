@@ -106,12 +106,27 @@ def test_kdtree_agrees_with_regpipes_kdtree():
     assert (indices == -1).any() and (indices >= 0).any()  # the bound really cut some
 
 
+def test_kdtree_build_returns_a_new_built_index():
+    index = regpipe.create("index", "small-gicp-kdtree(num_threads=1)")
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 5.0
+    built_a, built_b = index.build(a), index.build(b)
+    assert repr(index) == "SmallGICPKDTreeIndex(num_threads=1)" and not hasattr(index, "query")
+    assert (built_a.index, built_a.targets, built_b.targets) == (index, 300, 200)
+    queries = rng.normal(size=(50, 3))
+    for built, targets in ((built_a, a), (built_b, b)):
+        reference = regpipe.create("index", "kdtree").build(targets).query(queries)
+        np.testing.assert_array_equal(built.query(queries)[1], reference[1])
+
+
 def test_kdtree_errors():
     index = regpipe.create("index", "small-gicp-kdtree(num_threads=1)")
-    with pytest.raises(InputError, match="call build"):
-        index.query(np.zeros((1, 3)))
     with pytest.raises(InputError, match="N x 3"):
         index.build(np.zeros((4, 2)))
+    with pytest.raises(InputError, match="small-gicp-kdtree build: the target has no points"):
+        index.build(np.zeros((0, 3)))
+    with pytest.raises(InputError, match="max_distance"):
+        index.build(np.zeros((4, 3))).query(np.zeros((1, 3)), max_distance=0.0)
 
 
 def test_regpipe_icp_on_the_small_gicp_kdtree_matches_it_on_its_own_kdtree(small_pair):

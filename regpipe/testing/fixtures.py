@@ -1,0 +1,66 @@
+"""Test data: a fixed rigid motion, the Bunny moved by it for the CLI, rotation errors, small Bunny subsets."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from regpipe.cloud import PointCloud
+from regpipe.result import RegistrationResult
+from regpipe.transform import RigidTransform
+
+__all__ = ["angle_to", "bunny_mesh_subset", "bunny_subset", "moved_bunny_files", "rotated"]
+
+
+def rotated(angle_deg: float, translation_fraction: float, diagonal: float) -> RigidTransform:
+    """A fixed rigid motion: ``angle_deg`` about a tilted axis and ``translation_fraction`` of ``diagonal``."""
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    direction = np.array([0.3, 0.4, -0.5]) / np.linalg.norm([0.3, 0.4, -0.5])
+    return RigidTransform.from_rotvec(np.deg2rad(angle_deg) * axis, translation_fraction * diagonal * direction)
+
+
+def moved_bunny_files(folder: Path, angle_deg: float = 15.0, translation_fraction: float = 0.02):
+    """The bundled Bunny moved by :func:`rotated`, for the CLI: (truth, FOLDER/target.npy, FOLDER/truth.txt)."""
+    bunny = _bunny()
+    truth = rotated(angle_deg, translation_fraction, bunny.diagonal)
+    folder = Path(folder)
+    np.save(folder / "target.npy", bunny.transformed(truth).points)
+    truth.save(folder / "truth.txt")
+    return truth, folder / "target.npy", folder / "truth.txt"
+
+
+def angle_to(truth: RigidTransform, result: RegistrationResult) -> float:
+    """Rotation error of ``result`` against ``truth``, in degrees."""
+    return (result.transform @ truth.inverse()).angle_deg
+
+
+@functools.lru_cache(maxsize=1)
+def _bunny() -> PointCloud:
+    from regpipe import datasets
+
+    return datasets.load("stanford-bunny")
+
+
+def bunny_subset(step: int = 7) -> PointCloud:
+    """Every ``step``-th point of the bundled Bunny (no faces): 5,136 points for the default step.
+
+    A new cloud each call, with arrays of its own, so a component that breaks
+    its contract by writing into its input cannot spoil the next test's data.
+    """
+    points = _bunny().points[::step]
+    return PointCloud(np.array(points))
+
+
+def bunny_mesh_subset(step: int = 20) -> PointCloud:
+    """A small mesh: every ``step``-th triangle of the bundled Bunny and the vertices they use (reindexed).
+
+    The triangles are spread over the whole surface (3,473 of them and 9,448
+    vertices for the default step), so samplers that need faces run on it
+    quickly.  A new cloud with arrays of its own each call.
+    """
+    bunny = _bunny()
+    faces = bunny.faces[::step]
+    used, faces = np.unique(faces, return_inverse=True)
+    return PointCloud(np.array(bunny.points[used]), faces=faces.reshape(-1, 3).astype(np.int64))

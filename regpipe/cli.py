@@ -52,15 +52,15 @@ def _count(minimum: int):
 
 def _time_limit(text: str) -> float:
     """argparse type: seconds per task, checked as bench.time_limit_s is."""
-    from regpipe.bench.config import _time_limit as problem_of  # one rule for the config key and the flag
+    from regpipe.bench.config import _time_limit as reason_of  # one rule for the config key and the flag
 
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    problem = problem_of(value)
-    if problem:
-        raise argparse.ArgumentTypeError(f"{problem}, got {text}")
+    reason = reason_of(value)
+    if reason:
+        raise argparse.ArgumentTypeError(f"{reason}, got {text}")
     return value
 
 

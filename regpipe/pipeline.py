@@ -12,30 +12,15 @@ from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, PluginError, one_line
 from regpipe.metrics import PoseError, pose_error
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
+from regpipe.record import RunRecord, Timings  # Timings: where the record type is defined
 from regpipe.registry import Registry, default_registry
-from regpipe.result import RegistrationResult, json_safe
+from regpipe.result import RegistrationResult
 from regpipe.transform import RigidTransform
 from regpipe.warmup import warm_up
 
 
 #: What a pipeline is made of when a part is not named (the fastest exact index: docs/indexes.md).
 DEFAULT_SAMPLER, DEFAULT_INDEX, DEFAULT_REGISTRAR = "identity", "warm-kdtree", "icp"
-
-
-@attrs.frozen
-class Timings:
-    """Wall-clock seconds per stage.
-
-    ``total_s`` is sample + index + register.  ``warmup_s``, outside it, is
-    what warming the components up cost before the timed stages (compiling
-    kernels on a process's first run; 0.0 once warm): see regpipe.warmup.
-    """
-
-    sample_s: float
-    index_build_s: float
-    register_s: float
-    total_s: float
-    warmup_s: float = 0.0
 
 
 @attrs.frozen
@@ -50,50 +35,24 @@ class RunReport:
     history_errors: tuple[PoseError, ...] | None
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready data (the schema of ``regpipe run --json``); undefined values are None.
+        """Plain JSON-ready data, the schema of ``regpipe run --json``: the run's RunRecord (regpipe/record.py).
 
-        A relative error is undefined (None) when the target's diagonal is 0, e.g. all its points equal.
+        Undefined values are None: the errors without ground truth, a relative error when the target's diagonal is 0
+        (all its points equal), and the keys of a bench task.
         """
-        r = self.result
-        history = []
-        for i, record in enumerate(r.history):
-            row = {
-                "iteration": record.iteration,
-                "elapsed_s": record.elapsed_s,
-                "rmse": record.rmse,
-                "fitness": record.fitness,
-                "correspondences": record.correspondences,
-            }
-            if self.history_errors is not None:
-                row["rotation_error_deg"] = self.history_errors[i].rotation_deg
-                row["translation_error"] = self.history_errors[i].translation
-            history.append(row)
-        e = self.error
-        return json_safe({
-            "transform": r.transform.tolist(),
-            "converged": r.converged,
-            "iterations": r.iterations,
-            "stop_reason": r.stop_reason,
-            "fitness": r.fitness,
-            "inlier_rmse": r.inlier_rmse,
-            "rotation_error_deg": None if e is None else e.rotation_deg,
-            "translation_error": None if e is None else e.translation,
-            "translation_error_rel": None if e is None else e.translation_rel,
-            "source_points": self.source_points,
-            "target_points": self.target_points,
-            "timings": attrs.asdict(self.timings),
-            "notes": r.notes,
-            "history": history,
-        })
+        return RunRecord.of(self).to_dict()
 
 
 @attrs.define(init=False)
 class Pipeline:
     """A sampler (and optionally a different one for the target), an index and a registrar.
 
-    Each part is a spec (``"voxel(size=0.002)"``, a mapping) or a ready object
-    with the protocol's methods.  Specs are resolved when the pipeline is
-    made, so a misspelt name fails before any data is read.
+    Each part is a spec (``"voxel(size=0.002)"``, a mapping; ``"DIST:NAME"``
+    where two distributions provide a name) or a ready object with the
+    protocol's methods.  Specs are resolved when the pipeline is made, so a
+    misspelt name fails before any data is read.  The index is configured
+    once; each run builds it on its target (``index.build`` returns the built
+    index and leaves the configured one as it was).
     """
 
     sampler: Sampler

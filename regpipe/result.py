@@ -11,10 +11,17 @@ from regpipe.transform import RigidTransform
 _non_negative = attrs.validators.ge(0)
 
 
+def finite_or_none(value):
+    """``value``, or None where it is a float that is not finite (JSON has no NaN or inf)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
+
+
 def json_safe(value):
     """``value`` with every non-finite float, however deeply nested, replaced by None (JSON has no NaN or inf)."""
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        return finite_or_none(value)
     if isinstance(value, dict):
         return {key: json_safe(item) for key, item in value.items()}
     if isinstance(value, (list, tuple)):

@@ -49,7 +49,7 @@ def config_file(tmp_path):
 
 
 def by_key(records):
-    return {(r["problem"], r["pipeline"], r["trial"]): r for r in records}
+    return {r.key: r for r in records}
 
 
 # --------------------------------------------------------------------------- config
@@ -80,6 +80,27 @@ def test_config_errors_name_the_key(tmp_path, edit, message):
         load_config(path)
 
 
+def test_config_tables_are_attrs_classes_checked_in_one_place():
+    from regpipe.bench.config import BenchSettings, ScanPair, Synthetic
+
+    config = parse_config({"problems": [{"name": "a", "dataset": "x"}], "pipelines": {"p": {}}})
+    defaults = BenchSettings()  # the defaults, written once on the fields
+    assert (config.trials, config.seed, config.time_limit_s) == (defaults.trials, defaults.seed, defaults.time_limit_s)
+    assert (config.success_rotation_deg, config.success_translation_rel) == (1.0, 0.01)
+    assert config.problems[0] == Synthetic(name="a", dataset="x") and config.problems[0].rotation_deg == (15.0, 15.0)
+    with pytest.raises(SpecError, match=r"^outliers: must lie in \[0, 0.99\], got 2$"):  # made in code: the same check
+        Synthetic(name="a", dataset="x", outliers=2)
+    with pytest.raises(SpecError, match=r"^problems\[0\]\.pairs: unknown key; known keys: base_sampler, dataset, "):
+        parse_config({"problems": [{"name": "a", "dataset": "x", "pairs": []}], "pipelines": {"p": {}}})
+    with pytest.raises(SpecError, match=r"^pipelines\.p\.name: unknown key; known keys: index, registrar, sampler, "
+                                        r"target_sampler$"):  # a pipeline's name is its table's
+        parse_config({"problems": [{"name": "a", "dataset": "x"}], "pipelines": {"p": {"name": "q"}}})
+    scans = parse_config({"problems": [{"name": "s", "type": "scan-pairs", "pairs": [["bun045", "bun000"]]}],
+                          "pipelines": {"p": {}}})
+    assert scans.problems == (ScanPair(name="s/bun045-bun000", source="bun045", target="bun000",
+                                       init_rotation_deg=(0.0, 0.0), init_translation_rel=(0.0, 0.0)),)
+
+
 def test_unknown_components_fail_before_the_sweep(tmp_path):
     config = parse_config({"problems": [{"name": "a", "dataset": "stanford-bunny"}],
                            "pipelines": {"p": {"registrar": "icp(max_iteration=3)"}}})
@@ -99,9 +120,9 @@ def test_not_toml_and_missing_file(tmp_path):
 
 def test_synthetic_problem_follows_its_parameters(config_file):
     config = load_config(config_file)
-    problem = config.problem("bunny")
+    spec = config.problem_spec("bunny")
     for seed in range(5):
-        p = make_problem(problem, np.random.default_rng(seed))
+        p = make_problem(spec, np.random.default_rng(seed))
         assert 5.0 <= p.truth.angle_deg <= 20.0
         # rotation about the centroid: the centroid moves by exactly the translation (2% of the diagonal)
         centre = p.source.points.mean(axis=0)
@@ -150,7 +171,7 @@ def test_task_record_and_time_to_accuracy(config_file):
 def test_failing_task_is_recorded_not_raised(config_file):
     config = load_config(config_file)
     data = payload(config, tasks_of(config)[0])
-    data["problem"]["dataset"] = "no-such-file.ply"
+    data["problem_spec"]["dataset"] = "no-such-file.ply"
     record = run_task(data)
     assert record["status"] == "error" and "no-such-file.ply" in record["error"]
 
@@ -174,7 +195,7 @@ def test_run_resume_and_report(config_file, tmp_path):
     again = results_file.read(out / "results.jsonl")
     assert len(again) == len(everything) and sorted(by_key(again)) == sorted(t.key for t in everything)
     for key, record in by_key(again).items():  # reruns reproduce the errors exactly
-        assert record["rotation_error_deg"] == by_key(records)[key]["rotation_error_deg"]
+        assert record.rotation_error_deg == by_key(records)[key].rotation_error_deg
 
     for name in ("summary.csv", "report.html"):
         (out / name).unlink(missing_ok=True)
@@ -195,7 +216,7 @@ def test_timeout_is_recorded_and_the_sweep_goes_on(tmp_path):
                       "fast": {"sampler": "random(n=500)", "registrar": "icp(max_iterations=5)"}},
     })
     run_bench(config, tmp_path, LocalExecutor(workers=1, time_limit_s=config.time_limit_s), progress=False)
-    status = {r["pipeline"]: r["status"] for r in results_file.read(tmp_path / "results.jsonl")}
+    status = {r.pipeline: r.status for r in results_file.read(tmp_path / "results.jsonl")}
     assert status == {"slow": "timeout", "fast": "ok"}
 
 
@@ -211,7 +232,7 @@ def test_warm_up_happens_before_the_time_limit_starts(testplugin_path, tmp_path,
     executor = LocalExecutor(workers=1, time_limit_s=config.time_limit_s)
     run_bench(config, tmp_path, executor, progress=False)
     records = results_file.read(tmp_path / "results.jsonl")
-    assert [r["status"] for r in records] == ["ok", "ok"]
+    assert [r.status for r in records] == ["ok", "ok"]
     assert executor.warmup_s >= 3.0  # counted, and (the tasks being ok) not against their limit
 
 
@@ -227,12 +248,12 @@ def test_dask_executor_gives_the_same_errors(config_file, tmp_path):
     # Fresh worker processes warm up before their first timed task: locally at start-up, on Dask in the task
     # (outside its limit), and the seconds are reported apart from the stages.
     assert local_executor.warmup_s > 0
-    assert all(r["timings"]["warmup_s"] >= 0 for r in [*a.values(), *b.values()] if r["status"] == "ok")
-    assert any(r["timings"]["warmup_s"] > 0 for r in b.values())
+    assert all(r.timings.warmup_s >= 0 for r in [*a.values(), *b.values()] if r.status == "ok")
+    assert any(r.timings.warmup_s > 0 for r in b.values())
     for key in a:
-        assert a[key]["seed"] == b[key]["seed"]
-        assert a[key]["rotation_error_deg"] == b[key]["rotation_error_deg"]
-        assert a[key]["translation_error"] == b[key]["translation_error"]
+        assert a[key].seed == b[key].seed
+        assert a[key].rotation_error_deg == b[key].rotation_error_deg
+        assert a[key].translation_error == b[key].translation_error
 
 
 def test_kill_minus_9_then_resume_loses_and_duplicates_nothing(config_file, tmp_path):

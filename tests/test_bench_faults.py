@@ -14,6 +14,7 @@ from regpipe.bench import run_bench
 from regpipe.bench.config import MAX_TASKS, parse_config
 from regpipe.bench.executors import DaskExecutor
 from regpipe.bench.task import payload, run_task, tasks_of
+from regpipe.record import RunRecord
 from regpipe.result import json_safe
 
 PIPELINE = '[pipelines.a]\nsampler = "random(n=100)"\nregistrar = "icp(max_iterations=3)"\n'
@@ -238,9 +239,9 @@ def test_garbage_lines_and_torn_tails_behave_as_before(tmp_path, good_record):
     path = tmp_path / "results.jsonl"
     whole = json.dumps(good_record) + "\n"
     path.write_text(whole + whole[:40])  # a torn tail: not a finished task, silently left out
-    assert results_file.read(path) == [good_record]
+    assert results_file.read(path) == [RunRecord.from_dict(good_record)]
     path.write_bytes(whole.encode() + "é".encode()[:1])  # torn inside a UTF-8 character: still a torn tail
-    assert results_file.read(path) == [good_record]
+    assert results_file.read(path) == [RunRecord.from_dict(good_record)]
     path.write_text(whole + "garbage\n")
     done = run_cli("report", str(tmp_path))
     assert error_line(done).startswith(f"regpipe: error: {path}:2: not a JSON record (Expecting value")

@@ -76,7 +76,7 @@ def test_a_tiny_limit_times_out_and_a_retry_replaces_every_record(swept):
     assert {json.loads(line)["status"] for line in first.splitlines()} == {"timeout"}
     live = out / "results.jsonl"
     assert sorted(keys_of(live)) == KEYS  # each key exactly once
-    assert {r["status"] for r in results_file.read(live)} == {"ok"}
+    assert {r.status for r in results_file.read(live)} == {"ok"}
     assert (out / "results.retried.jsonl").read_text() == first  # the replaced records, verbatim
 
 
@@ -184,8 +184,8 @@ def test_duplicates_of_an_older_folder_count_once_and_a_retry_sets_them_aside(tm
     old = [record(config, 0, "timeout"), record(config, 1, "error"), record(config, 1, "timeout"),
            record(config, 2, "error"), {**record(config, 2, "error"), "error": "later"}]
     write_records(live, old)
-    latest = {r["trial"]: r for r in results_file.read(live)}  # the last line of a task wins
-    assert sorted(latest) == [0, 1, 2] and latest[1]["status"] == "timeout" and latest[2]["error"] == "later"
+    latest = {r.trial: r for r in results_file.read(live)}  # the last line of a task wins
+    assert sorted(latest) == [0, 1, 2] and latest[1].status == "timeout" and latest[2].error == "later"
 
     executor = Fake()
     counts = run_bench(config, tmp_path, executor, progress=False)  # without the flag, failed tasks are done

@@ -40,7 +40,7 @@ def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
     assert len(data["history"]) == data["iterations"] + 1
     first = data["history"][0]
     assert set(first) == {"iteration", "elapsed_s", "rmse", "fitness", "correspondences",
-                          "rotation_error_deg", "translation_error"}
+                          "rotation_error_deg", "translation_error", "translation_error_rel"}
     assert first["rotation_error_deg"] == pytest.approx(15.0)
     target = regpipe.read_cloud(folder / "moved.ply")
     np.testing.assert_allclose(regpipe.read_cloud(aligned).points, target.points, atol=1e-9)
@@ -63,7 +63,7 @@ def test_run_without_ground_truth_reports_nulls_and_a_table(moved_bunny):
     done = run_cli("run", BUNNY, str(folder / "moved.ply"), "--sampler", "random(n=2000)", "--json")
     data = json.loads(done.stdout)
     assert data["rotation_error_deg"] is None and data["translation_error_rel"] is None
-    assert "rotation_error_deg" not in data["history"][0]
+    assert data["history"][0]["rotation_error_deg"] is None  # the same keys as with ground truth
     table = run_cli("run", BUNNY, str(folder / "moved.ply"), "--sampler", "random(n=2000)")
     assert table.returncode == 0 and "stop reason" in table.stdout and "fitness" in table.stdout
 

@@ -59,7 +59,8 @@ def test_every_public_name_is_exported():
     for name in kit.__all__:
         assert getattr(kit, name) is not None
         assert name in kit.__doc__ or name.isupper() or name in ("check_rows", "checked_answer", "takes_hint",
-                                                                 "IgnoringHint", "MIN_PAIRS", "CONVERGED_REASONS"), name
+                                                                 "IgnoringHint", "MIN_PAIRS", "CONVERGED_REASONS",
+                                                                 "index_name", "Pairing"), name
 
 
 # stop reasons and rules ------------------------------------------------------------------------------------

@@ -167,9 +167,9 @@ def test_anything_but_one_parameter_list_is_refused(text):
 
 
 @pytest.mark.parametrize("text, message", [
-    ("random(n=10).seed", "expected NAME or NAME(key=value, ...)"),
-    ("random(n=10)[0]", "expected NAME or NAME(key=value, ...)"),
-    ("random[0](n=1)", "expected NAME or NAME(key=value, ...)"),
+    ("random(n=10).seed", "expected NAME or NAME(key=value, ...), NAME optionally as DIST:NAME"),
+    ("random(n=10)[0]", "expected NAME or NAME(key=value, ...), NAME optionally as DIST:NAME"),
+    ("random[0](n=1)", "expected NAME or NAME(key=value, ...), NAME optionally as DIST:NAME"),
     ("random(n=os.sep)", f"value of 'n' is not a Python literal {LITERALS}"),
     ("random(n=[1][0])", f"value of 'n' is not a Python literal {LITERALS}"),
     ("random(10)", "parameters must be given as key=value"),

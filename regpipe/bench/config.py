@@ -1,4 +1,4 @@
-"""Bench configuration (TOML), validated with errors that name the offending key path.
+"""Bench configuration (TOML) as frozen attrs classes, read by one loader whose errors name the key path.
 
     [bench]
     trials = 5
@@ -21,6 +21,14 @@
     [pipelines.raw]
     registrar = "icp(max_correspondence_distance=0.01)"
 
+Each table maps onto one class whose fields are its keys: ``[bench]`` onto BenchSettings (its ``success`` onto
+Success), each ``[[problems]]`` table onto Synthetic or ScanPairs (by its ``type``), each ``[pipelines.NAME]``
+onto PipelineSpec.  A field (made by :func:`key`) holds the key's default, written only there, how a TOML value
+is read (its type) and what it must then be (its range); :func:`from_table` reads a table onto its class, and
+the same checks refuse a bad value made in code.
+
+Words: a *problem spec* (Synthetic, or a ScanPair: one per pair of a ScanPairs table) is what the config says a
+problem is; bench/problems.py makes a Problem (the clouds, the ground truth, the start) from one for each trial.
 See docs/benchmarks.md for every key.
 """
 
@@ -28,9 +36,9 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import attrs
 
@@ -43,54 +51,115 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-_MISSING = object()
+#: What is wrong with a value, in the words of an error message ("must be > 0"), or None when nothing is.
+Check = Callable[[Any], Union[str, None]]
+#: How a TOML value becomes a field's value: ``read(value, where)``; a SpecError naming ``where`` if it cannot.
+Reader = Callable[[Any, str], Any]
 
 
-class _Table:
-    """Reads keys from one TOML table, remembering which were used, so leftovers are errors."""
+# --------------------------------------------------------------------------- the loader
 
-    def __init__(self, data: Any, path: str):
-        if not isinstance(data, Mapping):
-            raise SpecError(f"{path}: expected a table, got {type(data).__name__}")
-        self.data, self.path, self.used = data, path, set()
+@attrs.frozen
+class _Checked:
+    """An attrs validator made of a Check: a value given in code is refused as one from a file is."""
 
-    def get(self, key: str, kind, default: Any = _MISSING, check=None) -> Any:
-        self.used.add(key)
-        where = f"{self.path}.{key}" if self.path else key
-        if key not in self.data:
-            if default is _MISSING:
-                raise SpecError(f"{where}: required key is missing")
-            return default
-        value = self.data[key]
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-            raise SpecError(f"{where}: expected {names}, got {value!r}")
-        if check is not None:
-            problem = check(value)
-            if problem:
-                raise SpecError(f"{where}: {problem}, got {value!r}")
+    check: Check
+
+    def __call__(self, instance, attribute, value) -> None:
+        reason = self.check(value)
+        if reason:
+            raise SpecError(f"{attribute.name}: {reason}, got {value!r}")
+
+
+def key(default: Any = attrs.NOTHING, check: Check | None = None, *, read: Reader, converter=None):
+    """A field that is a TOML key: its default (none: the key is required), its reader and its check."""
+    return attrs.field(default=default, converter=converter, validator=None if check is None else _Checked(check),
+                       metadata={"read": read, "check": check})
+
+
+def from_table(cls: type, data: Any, where: str, **given: Any):
+    """An instance of ``cls`` from the TOML table ``data`` at key path ``where``.
+
+    Its keys are the fields made by :func:`key`, read in field order, so the first bad key is the one named;
+    ``given`` fills the others (a pipeline's name is its table's).  An unknown key is refused with the known ones.
+    """
+    if not isinstance(data, Mapping):
+        raise SpecError(f"{where or 'config'}: expected a table, got {data!r}")
+    keys = [field for field in attrs.fields(cls) if "read" in field.metadata]
+    values = {}
+    for field in keys:
+        path = f"{where}.{field.name}" if where else field.name
+        if field.name not in data:
+            if field.default is attrs.NOTHING:
+                raise SpecError(f"{path}: required key is missing")
+            continue
+        raw = data[field.name]
+        value = field.metadata["read"](raw, path)
+        check = field.metadata["check"]
+        reason = check and check(value)
+        if reason:
+            raise SpecError(f"{path}: {reason}, got {raw!r}")
+        values[field.name] = value
+    unknown = sorted(set(data) - {field.name for field in keys})
+    if unknown:
+        path = f"{where}.{unknown[0]}" if where else unknown[0]
+        raise SpecError(f"{path}: unknown key; known keys: {', '.join(sorted(field.name for field in keys))}")
+    return cls(**values, **given)
+
+
+def _typed(kind: type, words: str) -> Reader:
+    def read(value: Any, where: str) -> Any:
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            raise SpecError(f"{where}: expected {words}, got {value!r}")
         return value
 
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            where = f"{self.path}." if self.path else ""
-            raise SpecError(f"{where}{unknown[0]}: unknown key; known keys: {', '.join(sorted(self.used))}")
+    return read
 
 
-def _positive(value) -> str | None:
-    return None if math.isfinite(value) and value > 0 else "must be > 0"
+read_int = _typed(int, "int")
+read_str = _typed(str, "str")
+_read_float = _typed(float, "float")
 
 
-def _fraction(value) -> str | None:
-    return None if 0 <= value <= 1 else "must lie in [0, 1]"
+def read_float(value: Any, where: str) -> float:
+    if isinstance(value, int) and not isinstance(value, bool):  # TOML's 300 for 300.0
+        value = float(value)
+    return _read_float(value, where)
 
 
-def _open_fraction(value) -> str | None:
-    return None if 0 < value <= 1 else "must lie in (0, 1]"
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
+
+def read_range(value: Any, where: str) -> tuple[float, float]:
+    """A number (low = high) or [low, high]: a uniform range."""
+    if _is_number(value):
+        return (float(value), float(value))
+    if isinstance(value, list) and len(value) == 2 and all(map(_is_number, value)):
+        low, high = float(value[0]), float(value[1])
+        if low > high:
+            raise SpecError(f"{where}: low end {low} is above high end {high}")
+        return (low, high)
+    raise SpecError(f"{where}: expected a number or [low, high], got {value!r}")
+
+
+def _pair(value: Any) -> Any:
+    """A range as a tuple (a payload's JSON gives a list); anything else is left to the check."""
+    return tuple(value) if isinstance(value, list) else value
+
+
+def read_spec(value: Any, where: str) -> ComponentSpec:
+    """A component spec: "NAME(key=value)" or a table with a name."""
+    if not isinstance(value, (str, Mapping)):
+        raise SpecError(f"{where}: expected str or table, got {value!r}")
+    return parse_spec(value, where=where)
+
+
+def table_of(cls: type) -> Reader:
+    return lambda value, where: from_table(cls, value, where)
+
+
+# --------------------------------------------------------------------------- checks
 
 # Bounds on what a sweep can sensibly ask for; past them a value is a typo, not an experiment.
 MAX_TIME_LIMIT_S = 1e6  # the pool's wait() overflows past ~2.1e6 s; 11.5 days per task is plenty
@@ -99,16 +168,50 @@ MAX_OUTLIERS = 0.99  # at most 99 outliers per inlier: n*f/(1-f) points are adde
 MAX_DIAGONALS = 1e6  # translations and noise, in target diagonals; more only overflows coordinates
 
 
+def _positive(value) -> str | None:
+    return None if math.isfinite(value) and value > 0 else "must be > 0"
+
+
+def _at_least(low: int) -> Check:
+    return lambda value: None if value >= low else f"must be >= {low}"
+
+
+def _within(low: float, high: float, *, open_low: bool = False, open_high: bool = False) -> Check:
+    words = f"must lie in {'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+
+    def check(value) -> str | None:
+        above = value > low if open_low else value >= low
+        below = value < high if open_high else value <= high
+        return None if above and below else words  # NaN is neither
+
+    return check
+
+
+def _ends(check: Check) -> Check:
+    """A range's check: each end passes ``check``, and (for a range made in code) low <= high."""
+    def ends(pair) -> str | None:
+        low, high = pair
+        return check(low) or check(high) or (f"low end {low} is above high end {high}" if low > high else None)
+
+    return ends
+
+
 def _time_limit(value) -> str | None:
+    """Also the check of `regpipe bench --time-limit`."""
     return _positive(value) or (None if value <= MAX_TIME_LIMIT_S else f"must be at most {MAX_TIME_LIMIT_S:g} s")
 
 
-def _outliers(value) -> str | None:
-    return None if 0 <= value <= MAX_OUTLIERS else f"must lie in [0, {MAX_OUTLIERS:g}]"
+def _name(value: str) -> str | None:
+    return None if value and all(c.isalnum() or c in "-_./" for c in value) else "use letters, digits and - _ . /"
 
 
-def _diagonals(value) -> str | None:
-    return None if 0 <= value <= MAX_DIAGONALS else f"must lie in [0, {MAX_DIAGONALS:g}]"
+def _is(tag: str) -> Check:
+    return lambda value: None if value == tag else f"must be {tag!r}"
+
+
+_TRIALS, _SEED = _at_least(1), _at_least(0)
+_ANGLE = _within(0, 180)
+_DIAGONALS = _within(0, MAX_DIAGONALS)
 
 
 def too_many_tasks(problems: int, pipelines: int, trials: int) -> str | None:
@@ -120,178 +223,194 @@ def too_many_tasks(problems: int, pipelines: int, trials: int) -> str | None:
             f"a sweep has at most {MAX_TASKS}")
 
 
-def _range(table: _Table, key: str, default: float, check) -> tuple[float, float]:
-    """A number or a [low, high] pair."""
-    value = table.get(key, (int, float, list), default)
-    where = f"{table.path}.{key}"
-    if isinstance(value, list):
-        if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise SpecError(f"{where}: expected a number or [low, high], got {value!r}")
-        low, high = float(value[0]), float(value[1])
-    elif isinstance(value, bool):
-        raise SpecError(f"{where}: expected a number or [low, high], got {value!r}")
-    else:
-        low = high = float(value)
-    for v in (low, high):
-        problem = check(v)
-        if problem:
-            raise SpecError(f"{where}: {problem}, got {value!r}")
-    if low > high:
-        raise SpecError(f"{where}: low end {low} is above high end {high}")
-    return low, high
+# --------------------------------------------------------------------------- the tables
+
+@attrs.frozen(kw_only=True)
+class Success:
+    """``bench.success``: a task succeeds when both errors of its final estimate are below these."""
+
+    rotation_deg: float = key(1.0, _positive, read=read_float)
+    translation_rel: float = key(0.01, _positive, read=read_float)
 
 
-@attrs.frozen
+@attrs.frozen(kw_only=True)
+class BenchSettings:
+    """``[bench]``: how a sweep runs."""
+
+    trials: int = key(5, _TRIALS, read=read_int)
+    seed: int = key(0, _SEED, read=read_int)
+    time_limit_s: float = key(300.0, _time_limit, read=read_float)
+    success: Success = key(Success(), read=table_of(Success))
+
+
+def _read_sampler_text(value: Any, where: str) -> str:
+    return str(read_spec(value, where))  # as text: part of the task's payload and fingerprint
+
+
+@attrs.frozen(kw_only=True)
 class Synthetic:
-    """Target = source moved by a random rigid motion about its centroid, then degraded."""
+    """A problem spec and its ``[[problems]]`` table: the target is the source moved by a random rigid motion
+    about its centroid, then degraded (bench/problems.py)."""
 
-    name: str
-    dataset: str
-    rotation_deg: tuple[float, float]
-    translation_rel: tuple[float, float]
-    noise_rel: float = 0.0
-    outliers: float = 0.0
-    overlap: float = 1.0
-    density_gradient: float = 0.0
-    base_sampler: str | None = None  # applied once to the dataset (seed 0), e.g. surface sampling of a mesh
-    type: str = "synthetic"
+    name: str = key(check=_name, read=read_str)
+    type: str = key("synthetic", _is("synthetic"), read=read_str)
+    dataset: str = key(read=read_str)
+    rotation_deg: tuple[float, float] = key((15.0, 15.0), _ends(_ANGLE), read=read_range, converter=_pair)
+    translation_rel: tuple[float, float] = key((0.02, 0.02), _ends(_DIAGONALS), read=read_range, converter=_pair)
+    noise_rel: float = key(0.0, _DIAGONALS, read=read_float)
+    outliers: float = key(0.0, _within(0, MAX_OUTLIERS), read=read_float)
+    overlap: float = key(1.0, _within(0, 1, open_low=True), read=read_float)
+    density_gradient: float = key(0.0, _within(0, 1, open_high=True), read=read_float)
+    # applied once to the dataset (seed 0), e.g. surface sampling of a mesh
+    base_sampler: str | None = key(None, read=_read_sampler_text)
+
+    def specs(self) -> tuple[Synthetic, ...]:
+        return (self,)
 
 
-@attrs.frozen
+@attrs.frozen(kw_only=True)
 class ScanPair:
-    """Two real Bunny scans with their bun.conf ground truth; optionally a perturbed start."""
+    """A problem spec: two real Bunny scans with their bun.conf ground truth; optionally a perturbed start."""
 
     name: str
     source: str
     target: str
-    init_rotation_deg: tuple[float, float] = (0.0, 0.0)
-    init_translation_rel: tuple[float, float] = (0.0, 0.0)
-    type: str = "scan-pairs"
+    init_rotation_deg: tuple[float, float] = attrs.field(converter=_pair)
+    init_translation_rel: tuple[float, float] = attrs.field(converter=_pair)
+    type: str = attrs.field(default="scan-pairs", validator=_Checked(_is("scan-pairs")))
 
 
-@attrs.frozen
+def _read_pairs(value: Any, where: str) -> tuple[tuple[str, str], ...]:
+    from regpipe.datasets.bunny_scans import SCANS
+
+    if not isinstance(value, list):
+        raise SpecError(f"{where}: expected list, got {value!r}")
+    for j, pair in enumerate(value):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
+            raise SpecError(f"{where}[{j}]: expected [source_scan, target_scan], got {pair!r}")
+        for scan in pair:
+            if scan not in SCANS:
+                raise SpecError(f"{where}[{j}]: unknown bunny scan {scan!r}; known: {', '.join(SCANS)}")
+    return tuple(tuple(pair) for pair in value)
+
+
+@attrs.frozen(kw_only=True)
+class ScanPairs:
+    """A ``[[problems]]`` table of type scan-pairs: one ScanPair per pair, named NAME/SOURCE-TARGET."""
+
+    name: str = key(check=_name, read=read_str)
+    type: str = key("scan-pairs", _is("scan-pairs"), read=read_str)
+    pairs: tuple[tuple[str, str], ...] = key(read=_read_pairs)
+    init_rotation_deg: tuple[float, float] = key((0.0, 0.0), _ends(_ANGLE), read=read_range, converter=_pair)
+    init_translation_rel: tuple[float, float] = key((0.0, 0.0), _ends(_DIAGONALS), read=read_range,
+                                                    converter=_pair)
+
+    def specs(self) -> tuple[ScanPair, ...]:
+        return tuple(ScanPair(name=f"{self.name}/{source}-{target}", source=source, target=target,
+                              init_rotation_deg=self.init_rotation_deg, init_translation_rel=self.init_translation_rel)
+                     for source, target in self.pairs)
+
+
+ProblemSpec = Union[Synthetic, ScanPair]
+SPEC_TYPES: dict[str, type] = {"synthetic": Synthetic, "scan-pairs": ScanPair}  # by the ``type`` each holds
+_PROBLEM_TABLES: dict[str, type] = {"synthetic": Synthetic, "scan-pairs": ScanPairs}  # by the table's ``type``
+
+
+def spec_from_dict(data: Mapping[str, Any]) -> ProblemSpec:
+    """The problem spec that ``attrs.asdict`` of one gave (a task's payload, after its trip as JSON)."""
+    return SPEC_TYPES[data["type"]](**data)
+
+
+def _problem_table(entry: Any, where: str) -> type:
+    """The class of a ``[[problems]]`` table: its ``type``'s."""
+    kind = entry.get("type", "synthetic") if isinstance(entry, Mapping) else "synthetic"  # not a table: said later
+    read_str(kind, f"{where}.type")
+    if kind not in _PROBLEM_TABLES:
+        raise SpecError(f"{where}.type: must be {' or '.join(map(repr, _PROBLEM_TABLES))}, got {kind!r}")
+    return _PROBLEM_TABLES[kind]
+
+
+def _read_problems(value: Any, where: str) -> tuple[ProblemSpec, ...]:
+    if not isinstance(value, list) or not value:
+        raise SpecError(f"{where}: expected a non-empty array of tables ([[problems]]), got {value!r}")
+    specs = []
+    for i, entry in enumerate(value):
+        at = f"{where}[{i}]"
+        specs += from_table(_problem_table(entry, at), entry, at).specs()
+    names = [spec.name for spec in specs]
+    duplicate = next((name for name in names if names.count(name) > 1), None)
+    if duplicate:
+        raise SpecError(f"{where}: name {duplicate!r} is used twice")
+    return tuple(specs)
+
+
+@attrs.frozen(kw_only=True)
 class PipelineSpec:
-    name: str
-    sampler: ComponentSpec
-    target_sampler: ComponentSpec | None
-    index: ComponentSpec
-    registrar: ComponentSpec
+    """A ``[pipelines.NAME]`` table: one pipeline's parts (a part not named is pipeline.DEFAULT_*)."""
+
+    name: str = attrs.field(validator=_Checked(_name))  # the table's name, not a key in it
+    sampler: ComponentSpec = key(DEFAULT_SAMPLER, read=read_spec, converter=parse_spec)
+    target_sampler: ComponentSpec | None = key(None, read=read_spec,
+                                               converter=attrs.converters.optional(parse_spec))  # None: sampler's
+    index: ComponentSpec = key(DEFAULT_INDEX, read=read_spec, converter=parse_spec)
+    registrar: ComponentSpec = key(DEFAULT_REGISTRAR, read=read_spec, converter=parse_spec)
 
 
-@attrs.frozen
+def _read_pipelines(value: Any, where: str) -> tuple[PipelineSpec, ...]:
+    if not isinstance(value, Mapping) or not value:
+        raise SpecError(f"{where}: expected a table of named pipelines ([pipelines.NAME]), got {value!r}")
+    pipelines = []
+    for name, entry in value.items():
+        at = f"{where}.{name}"
+        reason = _name(name)
+        if reason:
+            raise SpecError(f"{at}: bad pipeline name ({reason})")
+        pipelines.append(from_table(PipelineSpec, entry, at, name=name))
+    return tuple(pipelines)
+
+
+@attrs.frozen(kw_only=True)
+class _File:
+    """A whole config file."""
+
+    bench: BenchSettings = key(BenchSettings(), read=table_of(BenchSettings))
+    problems: tuple[ProblemSpec, ...] = key(read=_read_problems)
+    pipelines: tuple[PipelineSpec, ...] = key(read=_read_pipelines)
+
+
+@attrs.frozen(kw_only=True)
 class BenchConfig:
-    problems: tuple[Synthetic | ScanPair, ...]
+    """A sweep as its config file says it (scan pairs one problem spec each), ``[bench]``'s keys flat.
+
+    Its defaults are those of the tables (BenchSettings, Success); its checks the same, so that
+    ``attrs.evolve(config, trials=...)`` (``--trials``, ``--time-limit``) is checked too.
+    """
+
+    problems: tuple[ProblemSpec, ...]
     pipelines: tuple[PipelineSpec, ...]
-    trials: int = 5
-    seed: int = 0
-    time_limit_s: float = 300.0
-    success_rotation_deg: float = 1.0
-    success_translation_rel: float = 0.01
+    trials: int = attrs.field(validator=_Checked(_TRIALS))
+    seed: int = attrs.field(validator=_Checked(_SEED))
+    time_limit_s: float = attrs.field(validator=_Checked(_time_limit))
+    success_rotation_deg: float = attrs.field(validator=_Checked(_positive))
+    success_translation_rel: float = attrs.field(validator=_Checked(_positive))
     source: str = ""  # the file it came from, for messages
 
-    def problem(self, name: str):
-        return next(p for p in self.problems if p.name == name)
+    def problem_spec(self, name: str) -> ProblemSpec:
+        return next(spec for spec in self.problems if spec.name == name)
 
     def pipeline(self, name: str) -> PipelineSpec:
-        return next(p for p in self.pipelines if p.name == name)
-
-
-def _name(value: str) -> str | None:
-    return None if value and all(c.isalnum() or c in "-_./" for c in value) else "use letters, digits and - _ . /"
-
-
-def _base_sampler(table: _Table) -> str | None:
-    value = table.get("base_sampler", (str, Mapping), None)
-    return None if value is None else str(parse_spec(value, where=f"{table.path}.base_sampler"))
-
-
-def _problems(raw: Any) -> list:
-    if not isinstance(raw, list) or not raw:
-        raise SpecError("problems: expected a non-empty array of tables ([[problems]])")
-    problems = []
-    for i, entry in enumerate(raw):
-        table = _Table(entry, f"problems[{i}]")
-        name = table.get("name", str, check=_name)
-        kind = table.get("type", str, "synthetic", check=lambda v: None if v in ("synthetic", "scan-pairs")
-                         else "must be 'synthetic' or 'scan-pairs'")
-        if kind == "synthetic":
-            problems.append(Synthetic(
-                name=name,
-                dataset=table.get("dataset", str),
-                rotation_deg=_range(table, "rotation_deg", 15.0, lambda v: None if 0 <= v <= 180 else "must lie in [0, 180]"),
-                translation_rel=_range(table, "translation_rel", 0.02, _diagonals),
-                noise_rel=table.get("noise_rel", float, 0.0, _diagonals),
-                outliers=table.get("outliers", float, 0.0, _outliers),
-                overlap=table.get("overlap", float, 1.0, _open_fraction),
-                density_gradient=table.get("density_gradient", float, 0.0,
-                                           lambda v: None if 0 <= v < 1 else "must lie in [0, 1)"),
-                base_sampler=_base_sampler(table),
-            ))
-        else:
-            pairs = table.get("pairs", list)
-            rotation = _range(table, "init_rotation_deg", 0.0, lambda v: None if 0 <= v <= 180 else "must lie in [0, 180]")
-            translation = _range(table, "init_translation_rel", 0.0, _diagonals)
-            from regpipe.datasets.bunny_scans import SCANS
-
-            for j, pair in enumerate(pairs):
-                where = f"problems[{i}].pairs[{j}]"
-                if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
-                    raise SpecError(f"{where}: expected [source_scan, target_scan], got {pair!r}")
-                for scan in pair:
-                    if scan not in SCANS:
-                        raise SpecError(f"{where}: unknown bunny scan {scan!r}; known: {', '.join(SCANS)}")
-                problems.append(ScanPair(f"{name}/{pair[0]}-{pair[1]}", pair[0], pair[1], rotation, translation))
-        table.finish()
-    names = [p.name for p in problems]
-    duplicate = next((n for n in names if names.count(n) > 1), None)
-    if duplicate:
-        raise SpecError(f"problems: name {duplicate!r} is used twice")
-    return problems
-
-
-def _pipelines(raw: Any) -> list[PipelineSpec]:
-    if not isinstance(raw, Mapping) or not raw:
-        raise SpecError("pipelines: expected a table of named pipelines ([pipelines.NAME])")
-    pipelines = []
-    for name, entry in raw.items():
-        where = f"pipelines.{name}"
-        problem = _name(name)
-        if problem:
-            raise SpecError(f"{where}: bad pipeline name ({problem})")
-        table = _Table(entry, where)
-
-        def spec(key, default):
-            value = table.get(key, (str, Mapping), default)
-            return None if value is None else parse_spec(value, where=f"{where}.{key}")
-
-        pipelines.append(PipelineSpec(
-            name, spec("sampler", DEFAULT_SAMPLER), spec("target_sampler", None), spec("index", DEFAULT_INDEX),
-            spec("registrar", DEFAULT_REGISTRAR),
-        ))
-        table.finish()
-    return pipelines
+        return next(spec for spec in self.pipelines if spec.name == name)
 
 
 def parse_config(data: Mapping[str, Any], source: str = "") -> BenchConfig:
-    top = _Table(data, "")
-    bench = _Table(top.get("bench", Mapping, {}), "bench")
-    success = _Table(bench.get("success", Mapping, {}), "bench.success")
-    config = BenchConfig(
-        problems=tuple(_problems(top.get("problems", list))),
-        pipelines=tuple(_pipelines(top.get("pipelines", Mapping))),
-        trials=bench.get("trials", int, 5, lambda v: None if v >= 1 else "must be >= 1"),
-        seed=bench.get("seed", int, 0, lambda v: None if v >= 0 else "must be >= 0"),
-        time_limit_s=bench.get("time_limit_s", float, 300.0, _time_limit),
-        success_rotation_deg=success.get("rotation_deg", float, 1.0, _positive),
-        success_translation_rel=success.get("translation_rel", float, 0.01, _positive),
-        source=source,
-    )
-    for table in (success, bench, top):
-        table.finish()
-    problem = too_many_tasks(len(config.problems), len(config.pipelines), config.trials)
-    if problem:
-        raise SpecError(f"bench.trials: {problem}")
-    return config
+    file = from_table(_File, data, "")
+    bench = file.bench
+    reason = too_many_tasks(len(file.problems), len(file.pipelines), bench.trials)
+    if reason:
+        raise SpecError(f"bench.trials: {reason}")
+    return BenchConfig(problems=file.problems, pipelines=file.pipelines, trials=bench.trials, seed=bench.seed,
+                       time_limit_s=bench.time_limit_s, success_rotation_deg=bench.success.rotation_deg,
+                       success_translation_rel=bench.success.translation_rel, source=source)
 
 
 def load_config(path: str | Path) -> BenchConfig:
@@ -315,18 +434,15 @@ def check_components(config: BenchConfig, registry=None) -> None:
     from regpipe.registry import default_registry
 
     registry = registry or default_registry()
-    for i, problem in enumerate(config.problems):
-        if getattr(problem, "base_sampler", None) is not None:
-            try:
-                registry.create("sampler", problem.base_sampler, where=f"problems[{i}].base_sampler")
-            except SpecError as exc:
-                raise SpecError(f"{config.source}: {exc}" if config.source else str(exc)) from None
-    for pipeline in config.pipelines:
-        for kind, key in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
-                          ("registrar", "registrar")):
-            spec = getattr(pipeline, key)
-            if spec is not None:
-                try:
-                    registry.create(kind, spec, where=f"pipelines.{pipeline.name}.{key}")
-                except SpecError as exc:
-                    raise SpecError(f"{config.source}: {exc}" if config.source else str(exc)) from None
+    parts = [("sampler", spec.base_sampler, f"problems[{i}].base_sampler")
+             for i, spec in enumerate(config.problems) if getattr(spec, "base_sampler", None) is not None]
+    parts += [(kind, getattr(pipeline, part), f"pipelines.{pipeline.name}.{part}")
+              for pipeline in config.pipelines
+              for kind, part in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
+                                 ("registrar", "registrar"))
+              if getattr(pipeline, part) is not None]
+    for kind, spec, where in parts:
+        try:
+            registry.create(kind, spec, where=where)
+        except SpecError as exc:
+            raise SpecError(f"{config.source}: {exc}" if config.source else str(exc)) from None

@@ -1,6 +1,6 @@
 """A task's fingerprint: a short hash of the configuration that decides its result.
 
-It covers the problem as the config parsed it (every field, defaults included),
+It covers the problem spec as the config parsed it (every field, defaults included),
 the pipeline's four components with every declared parameter (defaults filled
 in from the registry, so ``icp`` and ``icp(max_iterations=30)`` are the same),
 the success thresholds and the base seed.  Not the time limit: that is a
@@ -22,7 +22,7 @@ from typing import Any
 
 import attrs
 
-from regpipe.bench.config import BenchConfig, PipelineSpec
+from regpipe.bench.config import BenchConfig, PipelineSpec, ProblemSpec
 from regpipe.errors import RegpipeError
 from regpipe.spec import ComponentSpec, parse_spec
 
@@ -35,20 +35,20 @@ def fingerprints(config: BenchConfig, registry=None) -> Fingerprints:
     """The fingerprint of every (problem, pipeline) of ``config``; a task's trial does not change it."""
     registry = _registry(registry)
     pipelines = {p.name: resolved_pipeline(p, registry) for p in config.pipelines}  # each resolved once
-    problems = {p.name: resolved_problem(p, registry) for p in config.problems}
-    return {(problem, pipeline): _fingerprint(config, p, q)
-            for problem, p in problems.items() for pipeline, q in pipelines.items()}
+    specs = {spec.name: resolved_spec(spec, registry) for spec in config.problems}
+    return {(problem, pipeline): _fingerprint(config, spec, parts)
+            for problem, spec in specs.items() for pipeline, parts in pipelines.items()}
 
 
 def fingerprint(config: BenchConfig, problem: str, pipeline: str, registry=None) -> str:
-    """The fingerprint of one (problem, pipeline) of ``config``."""
+    """The fingerprint of one (problem, pipeline) of ``config``, by their names."""
     registry = _registry(registry)
-    return _fingerprint(config, resolved_problem(config.problem(problem), registry),
+    return _fingerprint(config, resolved_spec(config.problem_spec(problem), registry),
                         resolved_pipeline(config.pipeline(pipeline), registry))
 
 
-def _fingerprint(config: BenchConfig, problem: dict, pipeline: dict) -> str:
-    return digest({"problem": problem, "pipeline": pipeline, "seed": config.seed,
+def _fingerprint(config: BenchConfig, spec: dict, pipeline: dict) -> str:
+    return digest({"problem": spec, "pipeline": pipeline, "seed": config.seed,
                    "thresholds": [config.success_rotation_deg, config.success_translation_rel]})
 
 
@@ -66,8 +66,8 @@ def digest(data: Any) -> str:
     return hashlib.sha256(text.encode("ascii")).hexdigest()[:LENGTH]
 
 
-def resolved_problem(problem, registry) -> dict[str, Any]:
-    data = attrs.asdict(problem)
+def resolved_spec(spec: ProblemSpec, registry) -> dict[str, Any]:
+    data = attrs.asdict(spec)
     if data.get("base_sampler") is not None:
         data["base_sampler"] = resolved("sampler", data["base_sampler"], registry)
     return data

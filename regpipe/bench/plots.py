@@ -1,4 +1,4 @@
-"""PNG pictures of a sweep (matplotlib, no screen needed)."""
+"""PNG pictures of a sweep (matplotlib, no screen needed), from its records (regpipe/record.py) and summary rows."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 
 from regpipe.bench.summary import groups
 from regpipe.files import atomic_write
+from regpipe.record import RunRecord, as_records
 
 
 def _pyplot():
@@ -34,18 +35,20 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "problem"
 
 
-def _median_curves(trials: list[dict], key: str):
+def _median_curves(trials: list[RunRecord], key: str):
     """Per iteration: median elapsed time and median error over trials (a finished trial holds its last value)."""
-    curves = [t["history"] for t in trials if t["status"] == "ok" and t["history"]]
+    curves = [t.history for t in trials if t.status == "ok" and t.history]
     if not curves:
         return None
     length = max(len(c) for c in curves)
-    padded_error = np.array([[c[min(i, len(c) - 1)][key] for i in range(length)] for c in curves], dtype=float)
-    padded_time = np.array([[c[min(i, len(c) - 1)]["elapsed_s"] for i in range(length)] for c in curves], dtype=float)
+    # None (an undefined error) is NaN here
+    padded_error = np.array([[getattr(c[min(i, len(c) - 1)], key) for i in range(length)] for c in curves],
+                            dtype=float)
+    padded_time = np.array([[c[min(i, len(c) - 1)].elapsed_s for i in range(length)] for c in curves], dtype=float)
     return np.arange(length), np.median(padded_time, axis=0), np.median(padded_error, axis=0)
 
 
-def convergence(records: list[dict], problem: str, out: Path, thresholds: tuple[float, float]) -> Path:
+def convergence(records: list[RunRecord | dict], problem: str, out: Path, thresholds: tuple[float, float]) -> Path:
     """Rotation and translation error against time and against iteration, one line per pipeline."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
@@ -79,9 +82,10 @@ def convergence(records: list[dict], problem: str, out: Path, thresholds: tuple[
     return _save(fig, out / f"convergence_{slug(problem)}.png")
 
 
-def success_by_angle(records: list[dict], out: Path, bins: int = 6) -> Path | None:
+def success_by_angle(records: list[RunRecord | dict], out: Path, bins: int = 6) -> Path | None:
     """Success rate against the initial rotation angle, per pipeline, pooled over problems."""
-    angles = [r.get("initial_rotation_deg") for r in records if r.get("initial_rotation_deg") is not None]
+    records = as_records(records)
+    angles = [r.initial_rotation_deg for r in records if r.initial_rotation_deg is not None]
     if not angles:
         return None
     plt = _pyplot()
@@ -90,10 +94,10 @@ def success_by_angle(records: list[dict], out: Path, bins: int = 6) -> Path | No
         edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
     centres = 0.5 * (edges[:-1] + edges[1:])
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for pipeline in sorted({r["pipeline"] for r in records}):
-        mine = [r for r in records if r["pipeline"] == pipeline and r.get("initial_rotation_deg") is not None]
-        which = np.clip(np.digitize([r["initial_rotation_deg"] for r in mine], edges) - 1, 0, len(centres) - 1)
-        rate = [np.mean([bool(r["success"]) for r, w in zip(mine, which) if w == b]) if (which == b).any() else np.nan
+    for pipeline in sorted({r.pipeline for r in records}):
+        mine = [r for r in records if r.pipeline == pipeline and r.initial_rotation_deg is not None]
+        which = np.clip(np.digitize([r.initial_rotation_deg for r in mine], edges) - 1, 0, len(centres) - 1)
+        rate = [np.mean([bool(r.success) for r, w in zip(mine, which) if w == b]) if (which == b).any() else np.nan
                 for b in range(len(centres))]
         ax.plot(centres, rate, "o-", label=pipeline)
     ax.set_xlabel("initial rotation error [deg]")

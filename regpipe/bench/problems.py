@@ -1,4 +1,4 @@
-"""Problem generators: a (source, target, ground truth, initial guess) per trial.
+"""Problems: from a problem spec of the config (Synthetic, ScanPair), the clouds, ground truth and start of one trial.
 
 ``synthetic``: the target is the source moved by a rigid motion about the
 source's centroid (random axis, angle drawn from the range, translation of the
@@ -20,7 +20,7 @@ import attrs
 import numpy as np
 
 from regpipe import datasets
-from regpipe.bench.config import ScanPair, Synthetic
+from regpipe.bench.config import ProblemSpec, ScanPair, Synthetic
 from regpipe.cloud import PointCloud
 from regpipe.io import read_cloud
 from regpipe.transform import RigidTransform
@@ -28,6 +28,8 @@ from regpipe.transform import RigidTransform
 
 @attrs.frozen
 class Problem:
+    """What one trial registers: made from a problem spec and the trial's generator."""
+
     source: PointCloud
     target: PointCloud
     truth: RigidTransform  # maps source points into the target frame
@@ -82,23 +84,23 @@ def _thin(points: np.ndarray, gradient: float, rng: np.random.Generator) -> np.n
     return np.flatnonzero(rng.random(len(points)) < keep_probability)
 
 
-def _degrade(cloud: PointCloud, problem: Synthetic, rng: np.random.Generator) -> PointCloud:
-    rows = _crop(cloud.points, problem.overlap, rng)
+def _degrade(cloud: PointCloud, spec: Synthetic, rng: np.random.Generator) -> PointCloud:
+    rows = _crop(cloud.points, spec.overlap, rng)
     cloud = cloud.select(rows)
-    return cloud.select(_thin(cloud.points, problem.density_gradient, rng))
+    return cloud.select(_thin(cloud.points, spec.density_gradient, rng))
 
 
-def make_synthetic(problem: Synthetic, rng: np.random.Generator) -> Problem:
-    base = load_cloud(problem.dataset, problem.base_sampler)
+def make_synthetic(spec: Synthetic, rng: np.random.Generator) -> Problem:
+    base = load_cloud(spec.dataset, spec.base_sampler)
     diagonal = base.diagonal
-    truth = random_motion(rng, problem.rotation_deg, problem.translation_rel, diagonal, base.points.mean(axis=0))
-    source = _degrade(base, problem, rng)
-    target = _degrade(base, problem, rng).transformed(truth)
+    truth = random_motion(rng, spec.rotation_deg, spec.translation_rel, diagonal, base.points.mean(axis=0))
+    source = _degrade(base, spec, rng)
+    target = _degrade(base, spec, rng).transformed(truth)
     points = target.points
-    if problem.noise_rel > 0:
-        points = points + rng.normal(scale=problem.noise_rel * diagonal, size=points.shape)
-    if problem.outliers > 0:
-        count = int(round(problem.outliers * len(points) / (1.0 - problem.outliers)))
+    if spec.noise_rel > 0:
+        points = points + rng.normal(scale=spec.noise_rel * diagonal, size=points.shape)
+    if spec.outliers > 0:
+        count = int(round(spec.outliers * len(points) / (1.0 - spec.outliers)))
         low, high = points.min(axis=0), points.max(axis=0)
         points = np.vstack([points, rng.uniform(low, high, size=(count, 3))])
     if points is not target.points:
@@ -106,16 +108,16 @@ def make_synthetic(problem: Synthetic, rng: np.random.Generator) -> Problem:
     return Problem(source, target, truth, RigidTransform.identity(), truth.angle_deg)
 
 
-def make_scan_pair(problem: ScanPair, rng: np.random.Generator) -> Problem:
-    source = load_cloud(f"stanford-bunny-scans/{problem.source}")
-    target = load_cloud(f"stanford-bunny-scans/{problem.target}")
-    truth = datasets.relative_pose(problem.source, problem.target)
+def make_scan_pair(spec: ScanPair, rng: np.random.Generator) -> Problem:
+    source = load_cloud(f"stanford-bunny-scans/{spec.source}")
+    target = load_cloud(f"stanford-bunny-scans/{spec.target}")
+    truth = datasets.relative_pose(spec.source, spec.target)
     initial = RigidTransform.identity()
-    if problem.init_rotation_deg[1] > 0 or problem.init_translation_rel[1] > 0:
-        initial = random_motion(rng, problem.init_rotation_deg, problem.init_translation_rel, target.diagonal,
+    if spec.init_rotation_deg[1] > 0 or spec.init_translation_rel[1] > 0:
+        initial = random_motion(rng, spec.init_rotation_deg, spec.init_translation_rel, target.diagonal,
                                 target.points.mean(axis=0))
     return Problem(source, target, truth, initial, (initial @ truth.inverse()).angle_deg)
 
 
-def make_problem(problem: Synthetic | ScanPair, rng: np.random.Generator) -> Problem:
-    return make_synthetic(problem, rng) if isinstance(problem, Synthetic) else make_scan_pair(problem, rng)
+def make_problem(spec: ProblemSpec, rng: np.random.Generator) -> Problem:
+    return make_synthetic(spec, rng) if isinstance(spec, Synthetic) else make_scan_pair(spec, rng)

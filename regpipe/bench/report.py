@@ -16,7 +16,10 @@ DEFAULT_THRESHOLDS = (1.0, 0.01)
 
 
 def build_report(out: Path) -> list[dict]:
-    """Write summary.csv, the PNGs and report.html into ``out``; returns the summary rows."""
+    """Write summary.csv, the PNGs and report.html into ``out``; returns the summary rows.
+
+    Records of earlier versions read too (regpipe/record.py): docs/paper/*/results.jsonl are such.
+    """
     path = out / results.RESULTS
     if not path.exists():
         raise InputError(f"{out}: no {results.RESULTS} here; run `regpipe bench CONFIG --out {out}` first")
@@ -33,7 +36,7 @@ def build_report(out: Path) -> list[dict]:
             pass
     rows = summarise(records)
     write_csv(rows, out / "summary.csv")
-    images = [plots.convergence(records, problem, out, thresholds) for problem in sorted({r["problem"] for r in records})]
+    images = [plots.convergence(records, problem, out, thresholds) for problem in sorted({r.problem for r in records})]
     images += [p for p in (plots.success_by_angle(records, out), plots.stage_times(rows, out)) if p is not None]
     runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
     page = _page(rows, images, config_text, len(records), _runs_section(runs))

@@ -1,4 +1,4 @@
-"""results.jsonl: one JSON line per finished task, appended whole, read back tolerantly.
+"""results.jsonl: one JSON line per finished task (a RunRecord, regpipe/record.py), appended whole, read back tolerantly.
 
 A line is written with a single ``write`` of the complete text and newline, so
 a killed run leaves at most one unterminated tail, which the next run cuts off
@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import stat
-import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import attrs
 
 from regpipe.errors import InputError
 from regpipe.files import write_bytes_atomically
+from regpipe.record import RecordError, RunRecord, show
 
 RESULTS = "results.jsonl"
 RETRIED = "results.retried.jsonl"  # records replaced by --retry-failed, kept verbatim
@@ -27,11 +27,7 @@ RUNS = "runs.jsonl"
 FAILED = ("timeout", "error")
 COUNTS = ("ok", "error", "timeout", "skipped", "retried")  # what one invocation did, in runs.jsonl
 
-Key = tuple[str, str, int]
-
-
-def key(record: dict) -> Key:
-    return (record["problem"], record["pipeline"], record["trial"])
+Key = tuple[str, str, int]  # RunRecord.key: (problem, pipeline, trial)
 
 
 def regular_file(path: Path) -> bool:
@@ -73,24 +69,23 @@ def repair(path: Path) -> None:
 
 def _whole(tail: bytes) -> bool:
     """Whether an unterminated last line is a complete task record (a JSON prefix of one never parses)."""
-    record, problem = _parse(tail)
-    return problem is None and _record_problem(record) is None
+    return _record(tail)[1] is None
 
 
-def read(path: Path) -> list[dict]:
+def read(path: Path) -> list[RunRecord]:
     """One record per task; a line that is not one is an InputError naming ``path:line`` (the user must look).
 
     A task recorded twice (a folder from before --retry-failed, or edited by hand) counts once:
     its last line wins, as it is the latest run of that task.
     """
     regular_file(path)  # a missing file holds no records; a FIFO or a device is refused
-    latest: dict[Key, dict] = {}
+    latest: dict[Key, RunRecord] = {}
     for _, record in _entries(path):
-        latest[key(record)] = record
+        latest[record.key] = record
     return list(latest.values())
 
 
-def _entries(path: Path) -> Iterator[tuple[bytes, dict]]:
+def _entries(path: Path) -> Iterator[tuple[bytes, RunRecord]]:
     """(line as written, record) for every finished line of ``path``."""
     if not path.exists():
         return
@@ -98,13 +93,21 @@ def _entries(path: Path) -> Iterator[tuple[bytes, dict]]:
         for number, raw in enumerate(stream, 1):
             if not raw.endswith(b"\n") and not _whole(raw):
                 break  # an unterminated tail cut short: not a finished task
-            record, problem = _parse(raw)
-            if problem is None:
-                problem = _record_problem(record)
-                problem = problem and f"not a task record ({problem})"
-            if problem:
-                raise InputError(f"{path}:{number}: {problem}")
+            record, why = _record(raw)
+            if why:
+                raise InputError(f"{path}:{number}: {why}")
             yield raw, record
+
+
+def _record(raw: bytes) -> tuple[RunRecord | None, str | None]:
+    """The task record of one line, or what is wrong with it."""
+    data, why = _parse(raw)
+    if why is not None:
+        return None, why
+    try:
+        return RunRecord.from_dict(data), None
+    except RecordError as exc:
+        return None, f"not a task record ({exc})"
 
 
 def _parse(raw: bytes) -> tuple[object, str | None]:
@@ -121,73 +124,6 @@ def _parse(raw: bytes) -> tuple[object, str | None]:
 
 def _no_constant(name: str):
     raise ValueError(f"{name} is not JSON; records hold null for a non-finite number")
-
-
-STATUSES = ("ok", "timeout", "error")
-_HISTORY_NUMBERS = ("elapsed_s", "rotation_error_deg", "translation_error_rel")
-
-
-def _show(value, limit: int = 60) -> str:
-    """The offending value as JSON, cut short: a message stays one readable line."""
-    text = json.dumps(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _number(value) -> bool:
-    """A finite JSON number or null (huge integers compare exactly, so they fail the bound too)."""
-    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)
-                             and abs(value) <= sys.float_info.max)
-
-
-def _trial(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def _timings(value) -> bool:
-    return isinstance(value, dict) and all(_number(v) for v in value.values())
-
-
-# The keys the summary, plots and resume read, in the order they are checked: (test, what it must be, required).
-# "ok" means required in records of finished tasks only; others are checked when present.
-_KEYS = {
-    "problem": (lambda v: isinstance(v, str), "a string", True),
-    "pipeline": (lambda v: isinstance(v, str), "a string", True),
-    "trial": (_trial, "an integer >= 0", True),
-    "status": (lambda v: v in STATUSES, "one of " + ", ".join(STATUSES), True),
-    "success": (lambda v: isinstance(v, bool), "true or false", True),
-    "initial_rotation_deg": (_number, "a number or null", False),
-    "rotation_error_deg": (_number, "a number or null", "ok"),
-    "translation_error_rel": (_number, "a number or null", "ok"),
-    "iterations": (_number, "a number or null", "ok"),
-    "time_to_accuracy_s": (_number, "a number or null", False),
-    "timings": (_timings, "an object of numbers", "ok"),
-    "history": (lambda v: isinstance(v, list), "an array", "ok"),
-}
-
-
-def _record_problem(record) -> str | None:
-    """What makes ``record`` unusable by the summary, plots and resume, or None."""
-    if not isinstance(record, dict):
-        return f"expected an object, got {_show(record)}"
-    for key, (test, what, required) in _KEYS.items():
-        if key not in record:
-            if required is True or (required == "ok" and record["status"] == "ok"):
-                return f"no key {key!r}"
-        elif not test(record[key]):
-            return f"{key} must be {what}, got {_show(record[key])}"
-    return _history_problem(record["history"]) if "history" in record else None
-
-
-def _history_problem(history: list) -> str | None:
-    for i, entry in enumerate(history):
-        if not isinstance(entry, dict):
-            return f"history[{i}] must be an object, got {_show(entry)}"
-        for key in _HISTORY_NUMBERS:
-            if key not in entry:
-                return f"history[{i}]: no key {key!r}"
-            if not _number(entry[key]):
-                return f"history[{i}].{key} must be a number or null, got {_show(entry[key])}"
-    return None
 
 
 class Appender:
@@ -233,7 +169,7 @@ def set_aside(path: Path, keys: Iterable[Key], archive: str = RETRIED, *, supers
     Returns the number of lines moved.
     """
     keys = set(keys)
-    entries = [(raw, key(record)) for raw, record in _entries(path)]
+    entries = [(raw, record.key) for raw, record in _entries(path)]
     last = {k: i for i, (_, k) in enumerate(entries)}
     moves = [k in keys or (superseded and last[k] != i) for i, (_, k) in enumerate(entries)]
     keep = [raw for (raw, _), moved in zip(entries, moves) if not moved]
@@ -272,11 +208,11 @@ def read_runs(path: Path) -> Runs:
     runs, skipped = [], []
     with open(path, "rb") as stream:
         for number, raw in enumerate(stream, 1):
-            run, problem = _parse(raw) if raw.endswith(b"\n") else (None, "unterminated (a write cut short)")
-            if problem is None and not isinstance(run, dict):
-                problem = f"expected an object, got {_show(run)}"
-            if problem:
-                skipped.append(f"{path.name}:{number}: {problem}")
+            run, why = _parse(raw) if raw.endswith(b"\n") else (None, "unterminated (a write cut short)")
+            if why is None and not isinstance(run, dict):
+                why = f"expected an object, got {show(run)}"
+            if why:
+                skipped.append(f"{path.name}:{number}: {why}")
             else:
                 runs.append(run)
     return Runs(tuple(runs), tuple(skipped))

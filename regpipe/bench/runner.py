@@ -20,6 +20,7 @@ from regpipe.bench.lock import folder_lock
 from regpipe.bench.task import payload, tasks_of
 from regpipe.errors import one_line
 from regpipe.files import write_bytes_atomically
+from regpipe.record import RunRecord
 from regpipe.result import json_safe
 
 
@@ -43,7 +44,7 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
         records = results.read(path)  # a malformed line stops us here, before anything is rewritten
         _keep_config(config, out)
         stale = _stale(records, expected)
-        done = {results.key(r): r["status"] for r in records if results.key(r) not in stale}
+        done = {r.key: r.status for r in records if r.key not in stale}
         retry = {t.key for t in tasks if done.get(t.key) in results.FAILED} if retry_failed else set()
         todo = [t for t in tasks if t.key not in done or t.key in retry]
         counts = dict.fromkeys(results.COUNTS, 0) | {"skipped": len(done) - len(retry), "retried": len(retry),
@@ -51,11 +52,12 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
         clock = _Clock()
         warmup = [0.0]  # seconds of warm-up inside this invocation's records
 
-        def on_result(record: dict) -> None:
-            record = json_safe(record)  # whatever the executor: a NaN must not cost the record
-            appender.add(record)
-            counts[record["status"]] = counts.get(record["status"], 0) + 1
-            warmup[0] += (record.get("timings") or {}).get("warmup_s") or 0.0  # absent before warm-up was timed
+        def on_result(data: dict) -> None:
+            # read through the schema whatever the executor: a NaN becomes null, a malformed record a RecordError
+            record = RunRecord.from_dict(data)
+            appender.add(record.to_dict())
+            counts[record.status] = counts.get(record.status, 0) + 1
+            warmup[0] += (record.timings and record.timings.warmup_s) or 0.0
             bar.advance(record)
 
         outcome = "finished"
@@ -78,7 +80,7 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
     return counts
 
 
-def _stale(records: list[dict], expected: dict[results.Key, str]) -> set[results.Key]:
+def _stale(records: list[RunRecord], expected: dict[results.Key, str]) -> set[results.Key]:
     """Keys of the tasks of ``expected`` whose record was made by another configuration.
 
     A record without a fingerprint (a folder from before them) is of an unknown configuration:
@@ -86,9 +88,9 @@ def _stale(records: list[dict], expected: dict[results.Key, str]) -> set[results
     """
     stale = set()
     for record in records:
-        k, made = results.key(record), record.get("fingerprint")
-        if k in expected and made is not None and made != expected[k]:
-            stale.add(k)
+        made = record.fingerprint
+        if record.key in expected and made is not None and made != expected[record.key]:
+            stale.add(record.key)
     return stale
 
 
@@ -212,9 +214,9 @@ class _Progress:
             self.task = self.progress.add_task("bench", total=self.total)
         return self
 
-    def advance(self, record: dict) -> None:
+    def advance(self, record: RunRecord) -> None:
         if self.enabled:
-            label = f"{record['problem']} / {record['pipeline']} #{record['trial']}: {record['status']}"
+            label = f"{record.problem} / {record.pipeline} #{record.trial}: {record.status}"
             self.progress.update(self.task, advance=1, description=label[:60])
 
     def __exit__(self, *exc):

@@ -1,23 +1,41 @@
-"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table; runs.jsonl as rows."""
+"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table; runs.jsonl as rows.
+
+The columns are made of the record's own field names (STATISTICS, STAGES), so a summary row's keys are
+written once, here, from those of regpipe/record.py.
+"""
 
 from __future__ import annotations
 
 import csv
 from collections import defaultdict
+from collections.abc import Iterable
 from pathlib import Path
 
+import attrs
 import numpy as np
 
 from regpipe.bench.environment import CORE_LIBRARIES
 from regpipe.bench.results import COUNTS
 from regpipe.files import atomic_write
+from regpipe.record import RunRecord, Timings, as_records
+
+#: Record fields summarised over a group's finished trials, and the percentiles of each (50: the median).
+STATISTICS = (("rotation_error_deg", (50, 90)), ("translation_error_rel", (50, 90)), ("iterations", (50,)),
+              ("time_to_accuracy_s", (50,)))
+STAGES = ("sample_s", "index_build_s", "register_s", "total_s")  # Timings fields; their medians
+
+
+def _column(field: str, q: int) -> str:
+    return f"{field}_{'median' if q == 50 else f'p{q}'}"
+
 
 COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
-    "rotation_error_deg_median", "rotation_error_deg_p90", "translation_error_rel_median",
-    "translation_error_rel_p90", "iterations_median", "time_to_accuracy_s_median",
-    "sample_s_median", "index_build_s_median", "register_s_median", "total_s_median", "warmup_s_total",
+    *(_column(field, q) for field, qs in STATISTICS for q in qs), *(_column(stage, 50) for stage in STAGES),
+    "warmup_s_total",
 ]
+assert {field for field, _ in STATISTICS} <= set(attrs.fields_dict(RunRecord)) and set(STAGES) <= set(
+    attrs.fields_dict(Timings)), "a summary column of a key that records do not have"
 
 
 def _stat(values, q: float) -> float | None:
@@ -25,40 +43,37 @@ def _stat(values, q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
 
-def groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
-    grouped: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for record in records:
-        grouped[(record["problem"], record["pipeline"])].append(record)
+def groups(records: Iterable[RunRecord | dict]) -> dict[tuple[str, str], list[RunRecord]]:
+    """The records by (problem, pipeline); dicts are read through the record schema."""
+    grouped: dict[tuple[str, str], list[RunRecord]] = defaultdict(list)
+    for record in as_records(records):
+        grouped[(record.problem, record.pipeline)].append(record)
     return dict(grouped)
 
 
-def summarise(records: list[dict]) -> list[dict]:
+def summarise(records: Iterable[RunRecord | dict]) -> list[dict]:
+    """One row per (problem, pipeline), keyed by COLUMNS."""
     rows = []
     for (problem, pipeline), group in groups(records).items():
-        ok = [r for r in group if r["status"] == "ok"]
-        timing = lambda key: _stat([r["timings"].get(key) for r in ok], 50)  # noqa: E731
-        # time to accuracy over the trials that reached it; the success rate tells how many did
-        rows.append({
+        ok = [r for r in group if r.status == "ok"]
+        row = {
             "problem": problem,
             "pipeline": pipeline,
             "trials": len(group),
             "ok": len(ok),
-            "timeouts": sum(r["status"] == "timeout" for r in group),
-            "errors": sum(r["status"] == "error" for r in group),
-            "success_rate": sum(bool(r["success"]) for r in group) / len(group),
-            "rotation_error_deg_median": _stat([r["rotation_error_deg"] for r in ok], 50),
-            "rotation_error_deg_p90": _stat([r["rotation_error_deg"] for r in ok], 90),
-            "translation_error_rel_median": _stat([r["translation_error_rel"] for r in ok], 50),
-            "translation_error_rel_p90": _stat([r["translation_error_rel"] for r in ok], 90),
-            "iterations_median": _stat([r["iterations"] for r in ok], 50),
-            "time_to_accuracy_s_median": _stat([r.get("time_to_accuracy_s") for r in ok], 50),
-            "sample_s_median": timing("sample_s"),
-            "index_build_s_median": timing("index_build_s"),
-            "register_s_median": timing("register_s"),
-            "total_s_median": timing("total_s"),
-            # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
-            "warmup_s_total": sum(((r.get("timings") or {}).get("warmup_s") or 0.0) for r in group),
-        })
+            "timeouts": sum(r.status == "timeout" for r in group),
+            "errors": sum(r.status == "error" for r in group),
+            "success_rate": sum(bool(r.success) for r in group) / len(group),
+        }
+        # time to accuracy over the trials that reached it; the success rate tells how many did
+        for field, qs in STATISTICS:
+            for q in qs:
+                row[_column(field, q)] = _stat([getattr(r, field) for r in ok], q)
+        for stage in STAGES:
+            row[_column(stage, 50)] = _stat([getattr(r.timings, stage) for r in ok if r.timings], 50)
+        # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
+        row["warmup_s_total"] = sum((r.timings and r.timings.warmup_s) or 0.0 for r in group)
+        rows.append(row)
     rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
     return rows
 

@@ -14,7 +14,7 @@ from numba import njit, prange
 from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
-from regpipe.kit import ICPLoop, Matches, Pairing, fit_from_moments, nearest
+from regpipe.kit import ICPLoop, Matches, Pairing, fit_from_moments, index_name, nearest
 
 
 @njit(parallel=True, cache=True)
@@ -110,7 +110,7 @@ class PointToPointICP(ICPLoop):
         centre = moved[0] if len(moved) else np.zeros(3)
         moments, bad = _pair_moments(moved, target, rows, centre)
         if bad:
-            raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {len(target)})")
+            raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
         count, rmse, source_mean, target_mean, cross = _summarise(moments, centre)
         return MomentMatches(rows, int(count), rmse, source_mean=source_mean, target_mean=target_mean, cross=cross)
 

@@ -28,7 +28,7 @@ from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, PluginError
 from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.kit.convergence import MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget, rms_motion
-from regpipe.kit.index_checks import nearest
+from regpipe.kit.index_checks import index_name, nearest
 from regpipe.kit.validators import at_least_one, non_negative, positive
 from regpipe.protocols import BuiltIndex
 from regpipe.result import IterationRecord, RegistrationResult
@@ -243,4 +243,4 @@ class ICPLoop:
 def check_rows(index: BuiltIndex, rows: np.ndarray, targets: int) -> None:
     """A PluginError naming the index if a row lies outside [-1, targets)."""
     if len(rows) and (rows.min() < -1 or rows.max() >= targets):
-        raise PluginError(f"index {type(index).__name__} returned rows outside [-1, {targets})")
+        raise PluginError(f"index {index_name(index)} returned rows outside [-1, {targets})")

@@ -7,7 +7,7 @@ so do the adapters under plugins/.  By concern:
   :func:`at_least_one`, :func:`open_unit_interval`, :func:`point_count`, :func:`seed_value`,
   :func:`thread_count`, and the bounds :data:`MAX_THREADS`, :data:`MAX_SAMPLE_POINTS`.
 - indexes: :func:`check_target`, :func:`check_points`, :func:`check_max_distance`,
-  :func:`check_hint`, :func:`mark_misses` for an index's author; :func:`nearest` (a checked
+  :func:`check_hint`, :func:`check_k`, :func:`mark_misses` for an index's author; :func:`nearest` (a checked
   query) and :func:`accepting_hints` for its callers.
 - alignment: :func:`best_fit_transform` (weighted, closed form), :func:`fit_from_moments`,
   :class:`DegenerateCorrespondences`.
@@ -36,10 +36,12 @@ from regpipe.kit.index_checks import (
     IgnoringHint,
     accepting_hints,
     check_hint,
+    check_k,
     check_max_distance,
     check_points,
     check_target,
     checked_answer,
+    index_name,
     mark_misses,
     nearest,
     takes_hint,
@@ -59,8 +61,8 @@ from regpipe.kit.validators import (
 __all__ = [
     "CONVERGED_REASONS", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
     "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
-    "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_max_distance", "check_points",
-    "check_rows", "check_target", "checked_answer", "fit_from_moments", "mark_misses", "move_points", "nearest",
+    "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
+    "check_rows", "check_target", "checked_answer", "fit_from_moments", "index_name", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "rms_motion", "seed_value", "takes_hint",
     "thread_count",
 ]

@@ -2,10 +2,11 @@
 
 An index's author checks its arguments with :func:`check_target` (in
 ``build``), :func:`check_points`, :func:`check_max_distance` and
-:func:`check_hint` (in ``query``), and marks answers past the bound with
-:func:`mark_misses`.  A caller (a registrar) queries through :func:`nearest`,
-which checks the answer and raises a PluginError naming the index that broke
-its contract.
+:func:`check_hint` (in ``query``), :func:`check_k` (in ``query_knn``), and
+marks answers past the bound with :func:`mark_misses` (1-D answers of
+``query`` and M x k answers of ``query_knn`` alike).  A caller (a registrar)
+queries through :func:`nearest`, which checks the answer and raises a
+PluginError naming the index that broke its contract.
 """
 
 from __future__ import annotations
@@ -43,8 +44,15 @@ def check_max_distance(max_distance: float | None) -> float:
     return float(max_distance)
 
 
+def check_k(k) -> int:
+    """The neighbour count of ``query_knn`` as an int >= 1, or InputError (a bool or a float such as 2.0 is refused)."""
+    if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise InputError(f"k must be an integer >= 1, got {k!r}")
+    return int(k)
+
+
 def mark_misses(distances: np.ndarray, indices: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
-    """Answers beyond ``bound`` become (inf, -1), as the protocol says; in place."""
+    """Answers beyond ``bound`` become (inf, -1), as the protocol says; in place (any shape: 1-NN or M x k)."""
     far = distances > bound
     distances[far] = np.inf
     indices[far] = -1
@@ -77,7 +85,7 @@ def nearest(index, points: np.ndarray, max_distance: float | None = None, hint: 
 
 def checked_answer(index, distances, rows, queries: int) -> tuple[np.ndarray, np.ndarray]:
     """An index's answer to ``queries`` points as (float64, int64) arrays, or a PluginError naming the index."""
-    name = type(index).__name__
+    name = index_name(index)
     distances, rows = np.asarray(distances), np.asarray(rows)
     if distances.shape != (queries,) or rows.shape != (queries,):
         raise PluginError(f"index {name} answered {queries} queries with arrays of shapes "
@@ -85,6 +93,11 @@ def checked_answer(index, distances, rows, queries: int) -> tuple[np.ndarray, np
     if rows.dtype.kind not in "iu" or distances.dtype.kind != "f":
         raise PluginError(f"index {name} returned dtypes {distances.dtype} and {rows.dtype}, not float and int")
     return (np.ascontiguousarray(distances, dtype=np.float64), np.ascontiguousarray(rows, dtype=np.int64))
+
+
+def index_name(index) -> str:
+    """The class name of a built index for messages: the index's own, not that of a wrapper around it."""
+    return type(getattr(index, "wrapped", index)).__name__
 
 
 def takes_hint(query) -> bool:
@@ -100,6 +113,9 @@ class IgnoringHint:
     """A built index whose ``query`` has no ``hint`` parameter, given one that it ignores.
 
     :func:`accepting_hints` wraps such indexes, so no caller ever tests for the keyword.
+    Everything else, ``query_knn`` included, is the wrapped index's own (an index
+    without ``query_knn`` still has none: ``getattr(wrapper, "query_knn", None)``
+    is None, as for the index itself).
     """
 
     def __init__(self, built) -> None:
@@ -108,7 +124,12 @@ class IgnoringHint:
     def query(self, points, max_distance=None, hint=None):
         return self.wrapped.query(points, max_distance)
 
-    def __getattr__(self, name):  # everything else (query_knn, attributes) is the wrapped index's
+    @property
+    def query_knn(self):
+        """The wrapped index's ``query_knn`` (an AttributeError, so ``hasattr`` is False, when it has none)."""
+        return self.wrapped.query_knn
+
+    def __getattr__(self, name):  # everything else (attributes) is the wrapped index's
         return getattr(self.wrapped, name)
 
     def __repr__(self) -> str:

@@ -10,6 +10,10 @@ Groups (CLOUD: bunny-6k, bunny-36k, dragon-438k; see conftest.py):
   thing: distances and int64 rows, inf / -1 beyond the bound.
 - ``brute-pass CLOUD``: regpipe's ``brute`` index answering every query point (Bunny sizes; neither library has a
   brute-force search).
+- ``index-knn CLOUD``: the KNN = 20 nearest neighbours of every target point (what normals estimation asks),
+  unbounded: regpipe's ``query_knn`` on each index (``brute`` at Bunny sizes, ``delaunay`` where it builds in
+  seconds) beside Open3D's batch search (``core.nns`` knn_search) and small_gicp's ``batch_knn_search``.  Every
+  entry returns M x KNN distances and int64 rows.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import regpipe
 
 DELAUNAY_MAX_POINTS = 100_000  # Qhull takes 20 s or more on the Dragon; the Bunny builds in 1-2 s
 BRUTE_MAX_POINTS = 50_000  # a full pass on the Dragon is 1.9e11 pairs, about 25 s
+KNN = 20  # neighbours per point in the k-NN group, as normals estimation asks
 
 
 def skip_slow_build(case, spec: str) -> None:
@@ -103,3 +108,36 @@ def test_brute_pass(case, built_index, benchmark, measure):
         pytest.skip(f"brute: a full pass on {case.n:,} points takes tens of seconds (benchmarks/indexes.py times it)")
     benchmark.group = f"brute-pass {case.name}"
     measure(built_index(case, "brute").query, case.later, case.max_distance)
+
+
+@pytest.mark.parametrize("spec", ["kdtree", "warm-kdtree", "delaunay", "brute"])
+def test_knn_regpipe(case, spec, built_index, benchmark, measure):
+    skip_slow_build(case, spec)
+    if spec == "brute" and case.n > BRUTE_MAX_POINTS:
+        pytest.skip(f"brute: a k-NN pass on {case.n:,} points takes tens of seconds")
+    benchmark.group = f"index-knn {case.name}"
+    measure(built_index(case, spec).query_knn, case.target.points, KNN)
+
+
+def test_knn_open3d_nns(case, o3d, benchmark, measure):
+    benchmark.group = f"index-knn {case.name}"
+    points = np.array(case.target.points)
+    search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points))
+    assert search.knn_index()
+
+    def query(points):
+        indices, squared = search.knn_search(o3d.core.Tensor.from_numpy(points), KNN)
+        return np.sqrt(squared.numpy()), indices.numpy().astype(np.int64)
+
+    measure(query, points)
+
+
+def test_knn_small_gicp(case, sg, threads, benchmark, measure):
+    benchmark.group = f"index-knn {case.name}"
+    tree = sg.KdTree(case.target.points, threads)
+
+    def query(points):
+        indices, squared = tree.batch_knn_search(points, KNN, threads)
+        return np.sqrt(squared), indices.view(np.int64)
+
+    measure(query, case.target.points)

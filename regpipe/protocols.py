@@ -58,10 +58,25 @@ class BuiltIndex(Protocol):
     ``query`` takes the keyword; one that cannot use hints ignores them.  (An
     index written before hints existed, whose ``query`` lacks the keyword, is
     adapted by the registry: see regpipe.kit.accepting_hints.)
+
+    ``query_knn`` takes M x 3 points and an integer ``k >= 1`` and returns
+    ``(distances, indices)``, two M x k arrays (float64, int64): each row the
+    distances to, and rows of, the query's k nearest target points, nearest
+    first (distances ascending).  It is exact; which of several equidistant
+    points comes first, or is kept at the k-th place, is unspecified.  Entries
+    beyond ``max_distance``, and past the N-th when k > N, are ``inf`` and
+    ``-1`` (so they always come last in a row).  M = 0 gives two 0 x k arrays.
+    A ``k`` that is not an integer >= 1 is an InputError (regpipe.kit.check_k).
+    (Registrars that need neighbourhoods, e.g. to estimate normals, call it;
+    one given an index without it says so.)
     """
 
     def query(
         self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def query_knn(
+        self, points: np.ndarray, k: int, max_distance: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]: ...
 
 

@@ -112,12 +112,19 @@ def reference_index(points: np.ndarray):
 
 
 def exercise_index(index) -> None:
-    """Build ``index`` on the tiny cloud and query it as ICP does.
+    """Build ``index`` on the tiny cloud and query it as ICP and normals estimation do.
 
     Unbounded without a hint first, then bounded with the first answers as the
-    hint: the calls an ICP run makes, with the same array types.
+    hint: the calls an ICP run makes, with the same array types.  Then, when
+    the built index has ``query_knn``, the 20 nearest neighbours of the
+    target's own (read-only) points, as normals estimation asks, and a bounded
+    k-NN query of moved points.
     """
     cloud = tiny_cloud()
     built = index.build(cloud.points)
     _, hint = built.query(moved(cloud))
     built.query(moved(cloud, 6.0), 0.5, hint=hint)
+    query_knn = getattr(built, "query_knn", None)
+    if query_knn is not None:
+        query_knn(cloud.points, 20)
+        query_knn(moved(cloud), 20, 0.5)

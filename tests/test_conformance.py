@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 import regpipe
 from regpipe import PointCloud, RegistrationResult, Registry, RigidTransform
-from regpipe.kit import check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.testing import (
     check_index,
     check_registrar,
@@ -29,7 +29,7 @@ from regpipe.testing import (
 BUILTIN_SAMPLERS = ["identity", "random(ratio=0.5)", "random(n=100)", "voxel(size=0.004)", "lloyd(ratio=0.5)",
                     "surface(n=2000)"]
 BUILTIN_INDEXES = ["kdtree", "brute", "warm-kdtree", "delaunay"]
-BUILTIN_REGISTRARS = ["icp"]
+BUILTIN_REGISTRARS = ["icp", "icp-plane", "gicp"]
 
 
 # the built-ins pass every check -------------------------------------------------------------------------------
@@ -95,6 +95,21 @@ class BuiltExact:
         bound = check_max_distance(max_distance)
         check_hint(hint, len(points), len(self.points))
         distances, rows = self.nearest(points, bound)
+        return mark_misses(distances, rows, bound)
+
+    def neighbours(self, points, k):
+        """cKDTree's k nearest as M x k arrays, (inf, -1) past the N-th."""
+        distances, rows = self.tree.query(points, k=k)
+        distances = np.reshape(distances, (len(points), k))
+        rows = np.reshape(rows, (len(points), k)).astype(np.int64)
+        rows[rows == len(self.points)] = -1
+        return distances, rows
+
+    def query_knn(self, points, k, max_distance=None):
+        points = check_points(points, "exact query_knn")
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        distances, rows = self.neighbours(points, k)
         return mark_misses(distances, rows, bound)
 
 
@@ -169,6 +184,62 @@ class BuiltUnchecked(BuiltExact):
         return distances, rows
 
 
+class BuiltKnnSkippingNearest(BuiltExact):
+    """Leaves the nearest out: answers the 2nd to (k+1)-th."""
+
+    def neighbours(self, points, k):
+        distances, rows = super().neighbours(points, k + 1)
+        return distances[:, 1:].copy(), rows[:, 1:].copy()
+
+
+class BuiltKnnDescending(BuiltExact):
+    def neighbours(self, points, k):
+        distances, rows = super().neighbours(points, k)
+        return distances[:, ::-1].copy(), rows[:, ::-1].copy()
+
+
+class BuiltKnnRepeatingRow(BuiltExact):
+    """Lists a row again in place of an equidistant duplicate of it (distances right, rows not all different)."""
+
+    def neighbours(self, points, k):
+        distances, rows = super().neighbours(points, k)
+        for place in range(1, k):
+            same = distances[:, place] == distances[:, place - 1]
+            rows[same, place] = rows[same, place - 1]
+        return distances, rows
+
+
+class BuiltKnnOneDimensional(BuiltExact):
+    """Returns scipy's shapes: 1-D arrays when k == 1."""
+
+    def query_knn(self, points, k, max_distance=None):
+        distances, rows = super().query_knn(points, k, max_distance)
+        return (distances[:, 0].copy(), rows[:, 0].copy()) if k == 1 else (distances, rows)
+
+
+class BuiltKnnIgnoringBound(BuiltExact):
+    def query_knn(self, points, k, max_distance=None):
+        return super().query_knn(points, k, None)
+
+
+class BuiltKnnUnchecked(BuiltExact):
+    """Checks neither k nor the points (right answers to right questions)."""
+
+    def query_knn(self, points, k, max_distance=None):
+        distances, rows = self.neighbours(np.asarray(points), k)
+        return mark_misses(distances, rows, np.inf if max_distance is None else max_distance)
+
+
+class BuiltWithoutKnn:
+    """Answers ``query`` only, as indexes written before ``query_knn`` was in the protocol."""
+
+    def __init__(self, points):
+        self.exact = BuiltExact(points)
+
+    def query(self, points, max_distance=None, hint=None):
+        return self.exact.query(points, max_distance, hint)
+
+
 class BuiltRaisingTypeError(BuiltExact):
     def query(self, points, max_distance=None, hint=None):
         raise TypeError("query() got confused")
@@ -188,6 +259,9 @@ class MutatingBuild:
 
     def query(self, points, max_distance=None, hint=None):
         return self.built.query(points, max_distance, hint)
+
+    def query_knn(self, points, k, max_distance=None):
+        return self.built.query_knn(points, k, max_distance)
 
     def __repr__(self):
         return "MutatingBuild()"
@@ -215,6 +289,9 @@ class SharingQuery:
     def query(self, points, max_distance=None, hint=None):
         return SharingBuild.latest.query(points, max_distance, hint)
 
+    def query_knn(self, points, k, max_distance=None):
+        return SharingBuild.latest.query_knn(points, k, max_distance)
+
 
 class AcceptingAnything(Exact):
     """No checks of its input at all."""
@@ -226,6 +303,7 @@ class AcceptingAnything(Exact):
 ALL_INDEX = {c.__name__ for c in index_checks()}
 ANSWERS = {"check_index_exact_nearest", "check_index_distance_bound", "check_index_wrong_hint",
            "check_index_good_hint", "check_index_build_leaves_index_unchanged"}
+KNN_ANSWERS = {"check_index_knn_exact", "check_index_knn_distance_bound"}
 BROKEN_INDEXES = [
     # (the check it is about, the index, the checks the full run reports failed: its answers break several)
     ("check_index_exact_nearest", exact_with(BuiltSecondNearest), ANSWERS),
@@ -240,6 +318,13 @@ BROKEN_INDEXES = [
     ("check_index_build_leaves_index_unchanged", NotingBuild(), {"check_index_build_leaves_index_unchanged"}),
     ("check_index_build_leaves_index_unchanged", SharingBuild(), {"check_index_build_leaves_index_unchanged"}),
     ("check_index_bad_input", AcceptingAnything(), {"check_index_bad_input"}),
+    ("check_index_knn_exact", exact_with(BuiltKnnSkippingNearest), KNN_ANSWERS),
+    ("check_index_knn_exact", exact_with(BuiltKnnDescending), KNN_ANSWERS),
+    ("check_index_knn_exact", exact_with(BuiltKnnRepeatingRow), KNN_ANSWERS),
+    ("check_index_knn_exact", exact_with(BuiltKnnOneDimensional), KNN_ANSWERS),
+    ("check_index_knn_exact", exact_with(BuiltWithoutKnn), KNN_ANSWERS | {"check_index_knn_bad_input"}),
+    ("check_index_knn_distance_bound", exact_with(BuiltKnnIgnoringBound), {"check_index_knn_distance_bound"}),
+    ("check_index_knn_bad_input", exact_with(BuiltKnnUnchecked), {"check_index_knn_bad_input"}),
 ]
 ids = [f"{name}-{type(index).__name__}" for name, index, _ in BROKEN_INDEXES]
 

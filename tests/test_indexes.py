@@ -260,3 +260,135 @@ def test_icp_passes_last_iterations_answers_as_hints(bunny):
     old_index = regpipe.kit.accepting_hints(IndexWithoutHints().build(target.points))  # what the registry does
     old = icp.register(bunny, target, regpipe.RigidTransform.identity(), old_index)
     np.testing.assert_allclose(old.transform.matrix, result.transform.matrix, atol=1e-12)
+
+
+# k nearest neighbours -------------------------------------------------------------------------------------------
+def knn_reference(targets, queries, k, bound=None):
+    """cKDTree's k-NN as M x k arrays, (inf, -1) past the bound or the N-th neighbour; a target at the bound counts."""
+    upper = np.inf if bound is None else np.nextafter(bound, np.inf)
+    d, i = cKDTree(targets).query(queries, k=k, distance_upper_bound=upper)
+    d, i = np.reshape(d, (len(queries), k)), np.reshape(i, (len(queries), k)).astype(np.int64)
+    i[i == len(targets)] = -1
+    return d, i
+
+
+def assert_knn(targets, queries, k, answer, bound=None, rtol=1e-9):
+    """Exact to ``rtol``: distances as cKDTree's, ascending, rows at those distances (any of equidistant ones),
+    no row twice in a row of the answer, (inf, -1) exactly where cKDTree has no neighbour."""
+    d, i = answer
+    ref_d, _ = knn_reference(targets, queries, k, bound)
+    assert d.shape == i.shape == (len(queries), k) and d.dtype == np.float64 and i.dtype == np.int64
+    missing = ~np.isfinite(ref_d)
+    np.testing.assert_array_equal(np.isinf(d), missing)
+    assert (i[missing] == -1).all() and (i[~missing] >= 0).all() and (i < len(targets)).all()
+    np.testing.assert_allclose(d[~missing], ref_d[~missing], rtol=rtol, atol=1e-12)
+    assert (d[:, 1:] >= d[:, :-1]).all()  # ascending, misses (inf) last
+    found = np.where(missing, 0, i)
+    actual = np.linalg.norm(targets[found] - queries[:, None, :], axis=2)
+    np.testing.assert_allclose(actual[~missing], ref_d[~missing], rtol=rtol, atol=1e-12)
+    for row in i:
+        kept = row[row >= 0]
+        assert len(np.unique(kept)) == len(kept)
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+@pytest.mark.parametrize("k", [1, 5, 20])
+def test_knn_matches_reference(spec, k):
+    rng = np.random.default_rng(10)
+    targets = rng.uniform(-1, 1, size=(2000, 3))
+    targets[1500:1700] = targets[:200]  # duplicates: each is a neighbour of its own, at the same distance
+    queries = np.vstack([rng.uniform(-1.5, 1.5, size=(300, 3)), targets[:40], rng.normal(size=(20, 3)) * 50])
+    built = regpipe.create("index", spec).build(targets)
+    for bound in (None, 0.12, 0.3):
+        assert_knn(targets, queries, k, built.query_knn(queries, k, bound), bound)
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_knn_more_neighbours_than_targets(spec):
+    rng = np.random.default_rng(11)
+    targets = rng.normal(size=(9, 3))
+    targets[7:] = targets[:2]
+    queries = rng.normal(size=(30, 3)) * 2
+    built = regpipe.create("index", spec).build(targets)
+    for k, bound in ((9, None), (10, None), (25, None), (25, 1.0)):
+        d, i = built.query_knn(queries, k, bound)
+        assert_knn(targets, queries, k, (d, i), bound)
+        if bound is None:
+            assert (i[:, :9] >= 0).all() and (i[:, 9:] == -1).all() and np.isinf(d[:, 9:]).all()
+            assert (np.sort(i[:, :9], axis=1) == np.arange(9)).all()  # every target, duplicates included
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_knn_no_queries_and_bad_input(spec):
+    built = regpipe.create("index", spec).build(np.random.default_rng(12).normal(size=(50, 3)))
+    for k in (1, 7):
+        d, i = built.query_knn(np.zeros((0, 3)), k)
+        assert d.shape == i.shape == (0, k) and d.dtype == np.float64 and i.dtype == np.int64
+    for k in (0, -3, 2.5, 2.0, True, None, "3"):
+        with pytest.raises(InputError, match="k must be an integer"):
+            built.query_knn(np.zeros((2, 3)), k)
+    with pytest.raises(InputError, match="query_knn: expected an N x 3"):
+        built.query_knn(np.zeros((2, 2)), 3)
+    with pytest.raises(InputError, match="query_knn: points must be finite"):
+        built.query_knn(np.array([[np.nan, 0.0, 0.0]]), 3)
+    with pytest.raises(InputError, match="max_distance"):
+        built.query_knn(np.zeros((2, 3)), 3, max_distance=0.0)
+    d, i = built.query_knn(np.zeros((2, 3)), np.int32(3))  # numpy integers are integers
+    assert d.shape == (2, 3)
+
+
+@pytest.mark.parametrize("spec", INDEXES)
+def test_knn_of_the_targets_themselves_read_only(spec):
+    """What normals estimation asks: the k nearest of every target point, the target's read-only points."""
+    cloud = regpipe.datasets.load("stanford-bunny")
+    points = cloud.points[::7]
+    assert not points.flags.writeable
+    built = regpipe.create("index", spec).build(points)
+    d, i = built.query_knn(points, 20)
+    assert_knn(np.array(points), np.array(points), 20, (d, i))
+    assert (d[:, 0] == 0).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 120), st.integers(1, 30), st.integers(1, 30), st.integers(0, 2**32 - 1), st.booleans())
+def test_knn_agrees_with_reference_on_clouds_with_duplicates(n_targets, n_queries, k, seed, bounded):
+    rng = np.random.default_rng(seed)
+    targets = rng.integers(0, 4, size=(n_targets, 3)).astype(float)  # many duplicates and exact ties
+    queries = rng.integers(-1, 5, size=(n_queries, 3)).astype(float)
+    bound = 1.5 if bounded else None
+    for spec in INDEXES:
+        assert_knn(targets, queries, k, regpipe.create("index", spec).build(targets).query_knn(queries, k, bound),
+                   bound)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 200), st.integers(0, 2), st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([1, 6, 20]))
+def test_knn_agrees_with_reference_on_flat_clouds(n_targets, dims, seed, duplicate, k):
+    rng = np.random.default_rng(seed)
+    targets = _flat_cloud(rng, n_targets, dims)
+    if duplicate:
+        targets = np.vstack([targets, targets[: n_targets // 2]])
+    queries = np.vstack([
+        targets[rng.integers(0, len(targets), 15)] + rng.normal(scale=1e-3, size=(15, 3)),  # just off the cloud
+        rng.normal(scale=5, size=(15, 3)) + targets.mean(axis=0),  # well off its plane or line
+    ])
+    for spec in INDEXES:
+        built = regpipe.create("index", spec).build(targets)
+        for bound in (None, 0.5):
+            assert_knn(targets, queries, k, built.query_knn(queries, k, bound), bound)
+
+
+def test_knn_through_ignoring_hint():
+    """An index adapted for hints (IgnoringHint) still answers query_knn; one without it still has none."""
+    rng = np.random.default_rng(13)
+    targets, queries = rng.normal(size=(300, 3)), rng.normal(size=(40, 3))
+
+    class WithKnn(IndexWithoutHints):
+        def query_knn(self, points, k, max_distance=None):
+            return regpipe.create("index", "kdtree").build(self.tree.data).query_knn(points, k, max_distance)
+
+    wrapped = regpipe.kit.accepting_hints(WithKnn().build(targets))
+    assert isinstance(wrapped, regpipe.kit.IgnoringHint)
+    assert_knn(targets, queries, 4, wrapped.query_knn(queries, 4))
+    without = regpipe.kit.accepting_hints(IndexWithoutHints().build(targets))
+    assert not hasattr(without, "query_knn") and getattr(without, "query_knn", None) is None

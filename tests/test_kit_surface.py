@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from regpipe import RigidTransform
 from regpipe.kit.alignment import DegenerateCorrespondences, point_to_plane_step
-from regpipe.kit.normals import orient_towards, pca_normals
+from regpipe.kit.normals import orient_towards, pca_normals, plane_covariances
 from regpipe.kit.robust import KERNELS, robust_weights
 
 
@@ -44,7 +44,7 @@ def test_kernel_weights_refuse_unknown_kernels_and_bad_scales():
 def _surface(bunny, step=10):
     cloud = bunny.select(np.arange(0, len(bunny), step))
     _, rows = cKDTree(cloud.points).query(cloud.points, k=12)
-    normals, _, valid = pca_normals(cloud.points, rows)
+    normals, valid = pca_normals(cloud.points, rows)
     assert valid.all()
     return cloud.points, normals
 
@@ -104,21 +104,38 @@ def test_pca_normals_of_a_plane_are_its_normal_and_covariances_are_plane_like():
     points = np.c_[rng.uniform(-1, 1, size=(300, 2)), np.zeros(300)] @ RigidTransform.from_rotvec([0.3, 0.2, 0]).rotation.T
     truth = RigidTransform.from_rotvec([0.3, 0.2, 0]).rotation @ [0.0, 0.0, 1.0]
     _, rows = cKDTree(points).query(points, k=10)
-    normals, covariances, valid = pca_normals(points, rows, epsilon=1e-3)
+    normals, valid = pca_normals(points, rows)
     assert valid.all()
     np.testing.assert_allclose(np.abs(normals @ truth), 1.0, atol=1e-9)
-    for c in covariances[:5]:
+    for c in plane_covariances(normals[:5], epsilon=1e-3):
         np.testing.assert_allclose(np.linalg.eigvalsh(c), [1e-3, 1.0, 1.0], atol=1e-9)
 
 
 def test_pca_normals_mark_points_with_too_few_neighbours():
     points = np.random.default_rng(6).normal(size=(4, 3))
     rows = np.array([[0, 1, 2], [1, -1, -1], [2, 0, -1], [3, 2, 1]])
-    normals, _, valid = pca_normals(points, rows)
+    normals, valid = pca_normals(points, rows)
     assert valid.tolist() == [True, False, False, True]
     assert not normals[1].any() and np.isfinite(normals).all()
     with pytest.raises(ValueError, match="rows must lie in"):
         pca_normals(points, np.array([[0, 9, 1]] * 4))
+
+
+def test_closed_form_normals_agree_with_numpy_eigh(bunny):
+    _, rows = cKDTree(bunny.points).query(bunny.points, k=15)
+    normals, valid = pca_normals(bunny.points, rows)
+    assert valid.all()
+    neighbourhoods = bunny.points[rows] - bunny.points[rows].mean(axis=1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", neighbourhoods, neighbourhoods))
+    agreement = np.abs(np.einsum("ij,ij->i", normals, vectors[:, :, 0]))
+    assert np.median(agreement) > 1 - 1e-12 and np.quantile(agreement, 0.999) > 1 - 1e-6
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-12)
+
+
+def test_pca_normals_of_coincident_neighbours_are_marked_invalid():
+    points = np.zeros((5, 3))
+    normals, valid = pca_normals(points, np.tile(np.arange(5), (5, 1)))
+    assert not valid.any() and not normals.any()
 
 
 def test_orienting_normals_towards_a_viewpoint():

@@ -61,8 +61,10 @@ def test_random_more_than_available_returns_everything():
     assert len(sample("random(n=10)", cloud)) == 3
 
 
-def test_identity_returns_the_cloud(bunny):
-    assert sample("identity", bunny) is bunny
+def test_identity_returns_a_new_cloud_of_the_same_arrays(bunny):
+    out = sample("identity", bunny)
+    assert out is not bunny  # a sampler returns a new cloud (check_sampler_returns_new_object)
+    assert out.points is bunny.points and out.faces is bunny.faces  # read-only: shared, never copied
 
 
 @pytest.mark.parametrize(

@@ -72,6 +72,59 @@ def test_a_warmed_up_pipeline_compiles_nothing_while_timed(case):
     assert compiled == [], compiled
 
 
+KNN_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numba, numpy as np, regpipe
+    from regpipe import warmup
+
+    def signatures():
+        found = {}
+        for name, module in list(sys.modules.items()):
+            if name.startswith("regpipe"):
+                for attr, value in vars(module).items():
+                    if isinstance(value, numba.core.dispatcher.Dispatcher):
+                        found[f"{name}.{attr}"] = {str(s) for s in value.signatures}
+        return found
+
+    bunny = regpipe.datasets.load("stanford-bunny")
+    target = bunny.select(np.arange(0, len(bunny), 3))  # read-only points, as a pipeline's
+    flat = regpipe.PointCloud(np.c_[target.points[:, :2], np.zeros(len(target))])
+    compiled = []
+    for spec in json.loads(sys.argv[1]):
+        index = regpipe.create("index", spec)
+        if not sys.argv[2:]:
+            warmup.warm_up(index)
+        before = signatures()
+        for cloud in (target, flat):
+            built = index.build(cloud.points)
+            built.query_knn(cloud.points, 20)  # normals estimation: the target's own read-only points
+            built.query_knn(cloud.points, 8, 0.005)
+            built.query_knn(np.array(cloud.points[:500]) + 0.001, 1, 0.01)  # writeable queries, k = 1
+        after = signatures()
+        for kernel, signatures_after in after.items():
+            new = signatures_after - before.get(kernel, set())
+            if new:
+                compiled.append([spec, kernel, sorted(new)])
+    print(json.dumps(compiled))
+""")
+
+
+@pytest.mark.slow
+def test_a_warmed_up_index_compiles_nothing_for_knn_queries():
+    """An index's warm-up compiles its k-NN kernels too, for the calls normals estimation makes (read-only
+    target points, k = 20) and for bounded ones; and without the warm-up the check sees them compiled."""
+    specs = ["brute", "warm-kdtree", "delaunay", "kdtree"]
+    out = subprocess.run([sys.executable, "-c", KNN_SCRIPT, json.dumps(specs)], capture_output=True, text=True,
+                         timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    out = subprocess.run([sys.executable, "-c", KNN_SCRIPT, json.dumps(["warm-kdtree"]), "no warm-up"],
+                         capture_output=True, text=True, timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert any(kernel.endswith("_knn_query") for _, kernel, _ in compiled), compiled
+
+
 def test_the_check_above_can_fail():
     """A kernel first called inside the timed run shows up as a new signature (the check is not vacuous)."""
     script = SCRIPT.replace("pipeline.warm_up()", "pass")

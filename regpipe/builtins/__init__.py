@@ -8,6 +8,8 @@ PLUGINS = {
     "builtin-samplers": "regpipe.builtins.samplers",
     "builtin-indexes": "regpipe.builtins.indexes",
     "builtin-icp": "regpipe.builtins.icp",
+    "builtin-icp-plane": "regpipe.builtins.icp_plane",
+    "builtin-gicp": "regpipe.builtins.gicp",
     "builtin-lloyd": "regpipe.builtins.lloyd",
     "builtin-surface": "regpipe.builtins.surface",
     "builtin-delaunay": "regpipe.builtins.delaunay",

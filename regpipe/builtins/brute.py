@@ -7,10 +7,14 @@ distance of each tile of targets and which tile held it; the winning tile is
 then scanned again to find the row.  Distances are computed as
 ``(q - t).(q - t)`` directly, never as ``|q|^2 - 2 q.t + |t|^2``, so no
 cancellation can pick a wrong neighbour.  Scratch memory is a few arrays the
-size of one batch of queries, never a query x target matrix.
+size of one batch of queries, never a query x target matrix.  The k-NN kernel
+(``query_knn``) streams tiles of targets past blocks of queries the same way,
+keeping each query's k best in a small sorted buffer.
 """
 
 from __future__ import annotations
+
+import math
 
 import attrs
 import numba
@@ -18,7 +22,7 @@ import numpy as np
 from numba import njit, prange
 
 from regpipe.kit.validators import positive
-from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.warmup import exercise_index
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
@@ -98,6 +102,75 @@ def _resolve(queries, targets, best, best_tile, distances, indices):
         indices[j] = winner
 
 
+#: Targets per k-NN tile: a block of queries' squared distances to them fills QUERY_BLOCK x KNN_TILE scratch.
+KNN_TILE = 256
+
+
+@njit(parallel=True, cache=True, fastmath={"contract"})
+def _knn(queries_t, tx, ty, tz, bound2, squared, rows):
+    """The k = squared.shape[1] nearest targets of each query within ``bound2`` (squared), nearest first.
+
+    ``queries_t`` is 3 x M' (M' >= M, a multiple of QUERY_BLOCK; padding lanes
+    are never written).  Per block of queries and tile of KNN_TILE targets, the
+    squared distances are computed in one vectorised pass into scratch; a
+    second pass skips each target that is no nearer than any query's k-th best
+    so far (a vectorised count) and otherwise inserts it into the sorted
+    buffers of the queries it beats.  The buffers are the queries' own rows of
+    ``squared`` and ``rows``; places left empty are (inf, -1).
+    """
+    m, k = squared.shape
+    n = tx.shape[0]
+    for block in prange(queries_t.shape[1] // QUERY_BLOCK):
+        q0 = block * QUERY_BLOCK
+        lanes = min(QUERY_BLOCK, m - q0)
+        qx = queries_t[0, q0 : q0 + QUERY_BLOCK]
+        qy = queries_t[1, q0 : q0 + QUERY_BLOCK]
+        qz = queries_t[2, q0 : q0 + QUERY_BLOCK]
+        worst = np.empty(QUERY_BLOCK)  # each query's k-th best so far (at most the bound); -inf: a padding lane
+        for j in range(QUERY_BLOCK):
+            worst[j] = bound2 if j < lanes else -np.inf
+        for j in range(lanes):
+            for t in range(k):
+                squared[q0 + j, t] = np.inf
+                rows[q0 + j, t] = -1
+        tile = np.empty((KNN_TILE, QUERY_BLOCK))
+        for t0 in range(0, n, KNN_TILE):
+            t1 = min(n, t0 + KNN_TILE)
+            for i in range(t0, t1):
+                x = tx[i]
+                y = ty[i]
+                z = tz[i]
+                out = tile[i - t0]
+                for j in range(QUERY_BLOCK):
+                    dx = qx[j] - x
+                    dy = qy[j] - y
+                    dz = qz[j] - z
+                    out[j] = dx * dx + dy * dy + dz * dz
+            for i in range(t0, t1):
+                distances = tile[i - t0]
+                nearer = 0
+                for j in range(QUERY_BLOCK):
+                    nearer += distances[j] < worst[j]
+                if nearer == 0:
+                    continue
+                for j in range(QUERY_BLOCK):
+                    d = distances[j]
+                    if d < worst[j]:
+                        best = squared[q0 + j]
+                        found = rows[q0 + j]
+                        p = k - 1
+                        while p > 0 and best[p - 1] > d:
+                            best[p] = best[p - 1]
+                            found[p] = found[p - 1]
+                            p -= 1
+                        best[p] = d
+                        found[p] = i
+                        worst[j] = min(best[k - 1], bound2)
+        for j in range(lanes):
+            for t in range(k):
+                squared[q0 + j, t] = math.sqrt(squared[q0 + j, t])
+
+
 @attrs.frozen
 class BruteForceIndex:
     """Exact search by comparing every query with every target point (numba, all cores).
@@ -154,3 +227,28 @@ class BuiltBruteForce:
             _tile_minima(queries_t, *self.columns, n_splits, best, best_tile)
             _resolve(chunk, self.points, best, best_tile, distances[start:], indices[start:])
         return mark_misses(distances, indices, bound)
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours of each point: M x k distances (ascending) and rows, inf / -1 past the bound.
+
+        Queries go in batches, their transposed copies within ``memory_mib`` as in ``query``; the k best of each
+        query are kept in its rows of the answer itself (the answer's M x k arrays are the caller's).
+        """
+        queries = check_points(points, "brute query_knn")
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        m = len(queries)
+        distances = np.empty((m, k))
+        rows = np.empty((m, k), dtype=np.int64)
+        bound2 = np.nextafter(bound * bound, np.inf)  # a hair past the bound, then mark_misses: at the bound counts
+        # the transposed queries are the scratch memory_mib bounds (the kernel's own is a tile per running block)
+        batch = max(QUERY_BLOCK, int(self.index.memory_mib * 2**20 // 24) // QUERY_BLOCK * QUERY_BLOCK)
+        for start in range(0, m, batch):
+            chunk = queries[start : start + batch]
+            padded = -(-len(chunk) // QUERY_BLOCK) * QUERY_BLOCK
+            queries_t = np.empty((3, padded))
+            queries_t[:, : len(chunk)] = chunk.T
+            queries_t[:, len(chunk) :] = 0.0  # padding lanes: computed, never kept
+            end = start + len(chunk)
+            _knn(queries_t, *self.columns, bound2, distances[start:end], rows[start:end])
+        return mark_misses(distances, rows, bound)

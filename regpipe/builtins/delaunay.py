@@ -15,6 +15,13 @@ dimensions (a plane, a line): for such points the nearest neighbour in space is
 the nearest neighbour of the query's projection.  Duplicates map to one vertex;
 the rare points Qhull leaves out for precision are checked against every query
 directly, so the answer stays exact.
+
+The k nearest neighbours (``query_knn``) grow from the nearest one: the sites
+within any ball about the query induce a connected subgraph of the Delaunay
+graph, so taking sites best first from a priority queue of the neighbours of
+those already taken yields them in order of distance.  On a flat cloud the
+queue is ordered by distance in the plane and stops once the plane distance,
+with the least the off-plane distance can add, passes the k-th best in space.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import Delaunay, QhullError
 
-from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.kit.validators import non_negative
 from regpipe.component import Component
 from regpipe.errors import InputError
@@ -106,10 +113,141 @@ def _walk(sites, indptr, neighbours, seeds, left_out, site_plane, query_plane, q
         distances[j] = math.sqrt(d_v)
 
 
+@njit(inline="always")
+def _key(queries, j, sites, site_plane, query_plane, u):
+    """What the k-NN queue is ordered by: squared distance in space, or in the plane for a flat cloud."""
+    if site_plane.shape[0] == 0:
+        return _squared(queries, j, sites, u)
+    planar = 0.0
+    for c in range(site_plane.shape[1]):
+        planar += (query_plane[j, c] - site_plane[u, c]) ** 2
+    return planar
+
+
+@njit(inline="always")
+def _offer_site(best, found, k, d2, u, row_indptr, site_rows, worst, bound2):
+    """Offer each target row of site u (its duplicates) at squared distance d2; the new pruning radius."""
+    for r in range(row_indptr[u], row_indptr[u + 1]):
+        if not d2 < worst:
+            break
+        p = k - 1
+        while p > 0 and best[p - 1] > d2:
+            best[p] = best[p - 1]
+            found[p] = found[p - 1]
+            p -= 1
+        best[p] = d2
+        found[p] = site_rows[r]
+        worst = min(best[k - 1], bound2)
+    return worst
+
+
+@njit(parallel=True, cache=True)
+def _knn(sites, indptr, neighbours, seeds, left_out, row_indptr, site_rows, site_plane, query_plane, query_off, stray,
+         queries, start, bound2, distances, rows):
+    """The k = distances.shape[1] nearest target rows of each query within ``bound2`` (squared), nearest first.
+
+    Per query: a greedy walk by the queue's key (see _key) from ``start``
+    (-1: the nearest seed) to the vertex nearest by that key, then best-first
+    expansion over the Delaunay graph, offering each site's rows to a sorted
+    buffer of k (the query's rows of ``distances``, squared until the end, and
+    ``rows``), until the queue's next key, plus the least squared distance off
+    the plane (flat clouds), exceeds the k-th best distance (or the bound).
+    The sites Qhull left out are then offered directly.
+    """
+    m, k = distances.shape
+    n_sites = sites.shape[0]
+    flat = site_plane.shape[0] > 0
+    chunks = max(1, min(m // 64, 64))
+    for c in prange(chunks):
+        taken = np.full(n_sites, -1, np.int64)  # the last query that put each site on its queue
+        heap_key = np.empty(n_sites)  # the queue: each site enters at most once per query
+        heap_site = np.empty(n_sites, np.int64)
+        for j in range(c * m // chunks, (c + 1) * m // chunks):
+            best = distances[j]
+            found = rows[j]
+            for t in range(k):
+                best[t] = np.inf
+                found[t] = -1
+            v = start[j]
+            if v < 0:
+                d_v = np.inf
+                for s in seeds:
+                    d2 = _key(queries, j, sites, site_plane, query_plane, s)
+                    if d2 < d_v:
+                        d_v, v = d2, s
+            d_v = _key(queries, j, sites, site_plane, query_plane, v)
+            while True:
+                step, d_step = v, d_v
+                for e in range(indptr[v], indptr[v + 1]):
+                    d2 = _key(queries, j, sites, site_plane, query_plane, neighbours[e])
+                    if d2 < d_step:
+                        step, d_step = neighbours[e], d2
+                if step == v:
+                    break
+                v, d_v = step, d_step
+            gap = max(query_off[j] - stray, 0.0) if flat else 0.0
+            gap2 = gap * gap
+            worst = bound2
+            taken[v] = j
+            heap_key[0] = d_v
+            heap_site[0] = v
+            size = 1
+            while size > 0:
+                key_u, u = heap_key[0], heap_site[0]  # pop the least key
+                size -= 1
+                last_key, last_site = heap_key[size], heap_site[size]
+                i = 0
+                while True:
+                    child = 2 * i + 1
+                    if child >= size:
+                        break
+                    if child + 1 < size and heap_key[child + 1] < heap_key[child]:
+                        child += 1
+                    if heap_key[child] >= last_key:
+                        break
+                    heap_key[i], heap_site[i] = heap_key[child], heap_site[child]
+                    i = child
+                heap_key[i], heap_site[i] = last_key, last_site
+                if flat:
+                    if (key_u + gap2) * (1.0 - 1e-9) > worst:
+                        break
+                    d2 = _squared(queries, j, sites, u)
+                else:
+                    if key_u > worst:
+                        break
+                    d2 = key_u
+                worst = _offer_site(best, found, k, d2, u, row_indptr, site_rows, worst, bound2)
+                for e in range(indptr[u], indptr[u + 1]):
+                    w = neighbours[e]
+                    if taken[w] == j:
+                        continue
+                    taken[w] = j
+                    key_w = _key(queries, j, sites, site_plane, query_plane, w)
+                    if (key_w + gap2) * (1.0 - 1e-9) > worst:
+                        continue  # beyond the k-th best already, and that only shrinks
+                    i = size  # push: sift up
+                    size += 1
+                    while i > 0:
+                        parent = (i - 1) >> 1
+                        if heap_key[parent] <= key_w:
+                            break
+                        heap_key[i], heap_site[i] = heap_key[parent], heap_site[parent]
+                        i = parent
+                    heap_key[i], heap_site[i] = key_w, w
+            for u in left_out:
+                d2 = _squared(queries, j, sites, u)
+                if d2 < worst:
+                    worst = _offer_site(best, found, k, d2, u, row_indptr, site_rows, worst, bound2)
+            for t in range(k):
+                best[t] = math.sqrt(best[t])
+
+
 @attrs.frozen(eq=False)
 class _Triangulation:
     sites: np.ndarray  # distinct target points, original coordinates
     rows: np.ndarray  # a target row of each site
+    row_indptr: np.ndarray  # every target row of site i (duplicates): site_rows[row_indptr[i]:row_indptr[i + 1]]
+    site_rows: np.ndarray
     start_of_row: np.ndarray  # the vertex to start from for each target row (hints)
     indptr: np.ndarray  # Delaunay neighbours of site i: neighbours[indptr[i]:indptr[i + 1]]
     neighbours: np.ndarray
@@ -193,6 +331,8 @@ def triangulate(points: np.ndarray, flat_tolerance: float) -> _Triangulation:
     return _Triangulation(
         sites=sites,
         rows=rows.astype(np.int64),
+        row_indptr=np.concatenate([[0], np.cumsum(np.bincount(site_of_row, minlength=len(sites)))]).astype(np.int64),
+        site_rows=np.argsort(site_of_row, kind="stable").astype(np.int64),
         start_of_row=start_of_site[site_of_row],
         indptr=np.ascontiguousarray(indptr),
         neighbours=np.ascontiguousarray(neighbours),
@@ -285,6 +425,31 @@ class BuiltDelaunay:
               tri.stray, queries, start, nearest, distances)
         indices = tri.rows[nearest]
         return mark_misses(distances, indices, bound)
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours of each point: M x k distances (ascending) and rows, inf / -1 past the bound.
+
+        Best-first expansion over the Delaunay graph from each query's nearest vertex (see _knn); duplicates
+        are separate neighbours, at the same distance.
+        """
+        tri = self.triangulation
+        queries = check_points(points, "delaunay query_knn")
+        queries = queries if queries.flags.writeable else queries.copy()  # one array type: one compiled kernel
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        distances = np.empty((len(queries), k))
+        rows = np.empty((len(queries), k), dtype=np.int64)
+        if not len(queries):
+            return distances, rows
+        query_plane, query_off = np.zeros((0, 0)), np.zeros(0)
+        if len(tri.site_plane):
+            centred = queries - tri.centre
+            query_plane = np.ascontiguousarray(centred @ tri.plane)
+            query_off = np.linalg.norm(centred @ tri.off_plane, axis=1)
+        _knn(tri.sites, tri.indptr, tri.neighbours, tri.seeds, tri.left_out, tri.row_indptr, tri.site_rows,
+             tri.site_plane, query_plane, query_off, tri.stray, queries, _cold_starts(tri, queries),
+             np.nextafter(bound * bound, np.inf), distances, rows)
+        return mark_misses(distances, rows, bound)
 
 
 @hookimpl

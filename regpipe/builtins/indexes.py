@@ -6,7 +6,7 @@ import attrs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target
+from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.kit.validators import at_least_one, thread_count
 from regpipe.builtins.brute import BruteForceIndex, BuiltBruteForce
 from regpipe.component import Component
@@ -47,6 +47,24 @@ class BuiltKDTree:
         indices = indices.astype(np.int64, copy=False)
         indices[indices == tree.n] = -1
         return distances, indices
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours of each point: M x k distances (ascending) and rows, inf / -1 past the bound."""
+        points = check_points(points, "kdtree query_knn")
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        tree = self.tree
+        m = len(points)
+        if not m:
+            return np.empty((0, k)), np.empty((0, k), dtype=np.int64)
+        # a hair past the bound, then mark_misses: a target exactly at the bound counts, as in query
+        upper = np.nextafter(bound, np.inf)
+        distances, indices = tree.query(points, k=k, distance_upper_bound=upper, workers=self.index.workers)
+        distances = np.ascontiguousarray(np.reshape(distances, (m, k)), dtype=np.float64)  # 1-D when k == 1
+        indices = np.ascontiguousarray(np.reshape(indices, (m, k)), dtype=np.int64)
+        indices[indices == tree.n] = -1  # missing: past the bound, or past the N-th neighbour
+        distances[indices < 0] = np.inf
+        return mark_misses(distances, indices, bound)
 
 
 @hookimpl

@@ -12,6 +12,10 @@ nearest distance exactly; the search then climbs towards the root, searching
 the sibling subtrees still in reach, and stops once the ball of the best
 distance lies inside the current subtree's box.  With a good hint that happens
 a level or two up.  The answer is exact whatever the hint was.
+
+``query_knn`` searches the same way for the k nearest, with the k-th best
+distance so far as the radius that prunes subtrees and ends the climb; each
+query's k best are kept in a small sorted buffer (its rows of the answer).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import attrs
 import numpy as np
 from numba import njit, prange
 
-from regpipe.kit.index_checks import check_hint, check_max_distance, check_points, check_target
+from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target
 from regpipe.kit.validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
@@ -338,6 +342,115 @@ def _nearest(sorted_points, boxes, cells, frames, split_dim, split_value, depth,
     return best, best2
 
 
+@njit(inline="always")
+def _offer(best, found, k, d2, i):
+    """Put (d2, i) into the sorted buffer best[:k] / found[:k], dropping its last entry (d2 < best[k - 1])."""
+    p = k - 1
+    while p > 0 and best[p - 1] > d2:
+        best[p] = best[p - 1]
+        found[p] = found[p - 1]
+        p -= 1
+    best[p] = d2
+    found[p] = i
+
+
+@njit(inline="always")
+def _scan_leaf(sorted_points, n, depth, leaf, qx, qy, qz, best, found, k, bound2, worst):
+    """Offer every point of ``leaf``; the new pruning radius (squared): the k-th best so far, at most ``bound2``."""
+    for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
+        dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < worst:
+            _offer(best, found, k, d2, i)
+            worst = min(best[k - 1], bound2)
+    return worst
+
+
+@njit(parallel=True, cache=True)
+def _knn_query(sorted_points, order, boxes, cells, frames, split_dim, split_value, depth, queries, bound, distances,
+               rows):
+    """The k = distances.shape[1] nearest points of every query within ``bound``, nearest first (see _knn_search).
+
+    Each query's buffer is its own rows of ``distances`` (squared while searching) and ``rows`` (sorted rows,
+    then target rows); chunks of queries allocate their search stacks once.
+    """
+    m, k = distances.shape
+    bound2 = np.nextafter(bound * bound, np.inf)  # a hair past the bound, as _query
+    chunks = max(1, min(m // 64, 256))
+    for c in prange(chunks):
+        stack = np.empty(depth + 2, np.int64)
+        stack_bound = np.empty(depth + 2)
+        for j in range(c * m // chunks, (c + 1) * m // chunks):
+            best = distances[j]
+            found = rows[j]
+            _knn_search(sorted_points, boxes, cells, frames, split_dim, split_value, depth, queries[j, 0],
+                        queries[j, 1], queries[j, 2], bound2, best, found, stack, stack_bound)
+            for t in range(k):
+                distance = math.sqrt(best[t])
+                if found[t] >= 0 and distance <= bound:
+                    best[t] = distance
+                    found[t] = order[found[t]]
+                else:
+                    best[t] = np.inf
+                    found[t] = -1
+
+
+@njit(inline="always")
+def _knn_search(sorted_points, boxes, cells, frames, split_dim, split_value, depth, qx, qy, qz, bound2, best, found,
+                stack, stack_bound):
+    """The k nearest sorted rows within ``bound2`` of one query, into best / found (squared distances, ascending).
+
+    As _nearest with a hint-less start, with the k-th best distance so far in
+    place of the best: scan the leaf cell the query is in, then climb, at each
+    level searching the sibling subtree depth first, nearer child first, and
+    skipping every node or leaf whose box (or a leaf's oriented box) is no
+    nearer than the current k-th distance.  The climb stops once the ball of
+    that distance lies inside the node's cell: every point outside the
+    subtree lies beyond it, so no such point can displace one of the k found.
+    Until k points are found the radius is ``bound2`` (infinite without a bound).
+    """
+    n = sorted_points.shape[0]
+    k = best.shape[0]
+    internal = (1 << depth) - 1
+    for t in range(k):
+        best[t] = np.inf
+        found[t] = -1
+    node = 0
+    while node < internal:
+        dim = split_dim[node]
+        coordinate = qx if dim == 0 else (qy if dim == 1 else qz)
+        node = 2 * node + (1 if coordinate < split_value[node] else 2)
+    worst = _scan_leaf(sorted_points, n, depth, node - internal, qx, qy, qz, best, found, k, bound2, bound2)
+    while node > 0 and not _inside(cells, node, qx, qy, qz, math.sqrt(worst) * (1.0 + 1e-12)):
+        stack[0] = node + 1 if node & 1 else node - 1  # the sibling
+        stack_bound[0] = _box_distance2(boxes, stack[0], qx, qy, qz)
+        top = 1
+        while top > 0:
+            top -= 1
+            sub = stack[top]
+            if stack_bound[top] >= worst:  # the radius may have shrunk since the node was put aside
+                continue
+            while sub < internal:  # down the nearer child; the other waits on the stack if in reach
+                left = 2 * sub + 1
+                d_left = _box_distance2(boxes, left, qx, qy, qz)
+                d_right = _box_distance2(boxes, left + 1, qx, qy, qz)
+                near, far, d_near, d_far = left, left + 1, d_left, d_right
+                if d_right < d_left:
+                    near, far, d_near, d_far = left + 1, left, d_right, d_left
+                if d_far < worst:
+                    stack[top] = far
+                    stack_bound[top] = d_far
+                    top += 1
+                if d_near >= worst:
+                    sub = -1
+                    break
+                sub = near
+            if sub < 0 or _oriented_distance2(frames, sub - internal, qx, qy, qz) >= worst:
+                continue
+            worst = _scan_leaf(sorted_points, n, depth, sub - internal, qx, qy, qz, best, found, k, bound2, worst)
+        node = (node - 1) >> 1
+
+
 @attrs.frozen
 class WarmKDTreeIndex:
     """kd-tree with tight node boxes (numba, all cores); uses hints as starting bounds."""
@@ -384,6 +497,19 @@ class BuiltWarmKDTree:
         _query(self.sorted_points, self.order, self.leaf_of, self.boxes, self.cells, self.frames, self.split_dim,
                self.split_value, self.depth, queries, bound, no_hint if hint is None else hint, distances, indices)
         return distances, indices
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours of each point: M x k distances (ascending) and rows, inf / -1 past the bound."""
+        queries = check_points(points, "warm-kdtree query_knn")
+        queries = queries if queries.flags.writeable else queries.copy()  # one array type: one compiled kernel
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        distances = np.empty((len(queries), k))
+        rows = np.empty((len(queries), k), dtype=np.int64)
+        if len(queries):
+            _knn_query(self.sorted_points, self.order, self.boxes, self.cells, self.frames, self.split_dim,
+                       self.split_value, self.depth, queries, bound, distances, rows)
+        return distances, rows
 
 
 @hookimpl

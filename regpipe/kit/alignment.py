@@ -106,14 +106,17 @@ def point_to_plane_step(
     return solve_linearised(a, b, centre)
 
 
-def solve_linearised(a: np.ndarray, b: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def solve_linearised(
+    a: np.ndarray, b: np.ndarray, centre: np.ndarray, constraints: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """R, t from the 6 x 6 normal equations ``a x = b`` of a step linearised about ``centre``.
 
     x = (rotation vector, translation) in coordinates centred on ``centre``; the
     rotation is made exact (Rodrigues) and the step written about the origin.
-    Raises DegenerateCorrespondences when ``a`` leaves a motion undetermined.
+    Raises DegenerateCorrespondences when ``constraints`` (default ``a``: the
+    normal equations of what the surfaces pin down) leaves a motion undetermined.
     """
-    eigenvalues = np.linalg.eigvalsh(a)
+    eigenvalues = np.linalg.eigvalsh(a if constraints is None else constraints)
     if not (np.isfinite(eigenvalues).all() and eigenvalues[-1] > 0):
         raise DegenerateCorrespondences("all correspondences coincide")
     if eigenvalues[0] <= PLANE_CONDITION_TOL * eigenvalues[-1]:

@@ -50,7 +50,8 @@ from regpipe.transform import RigidTransform
 __all__ = [
     "check_index", "check_index_bad_input", "check_index_build_leaves_index_unchanged",
     "check_index_distance_bound", "check_index_dtypes_and_shapes", "check_index_exact_nearest",
-    "check_index_good_hint", "check_index_query_takes_hint", "check_index_wrong_hint",
+    "check_index_good_hint", "check_index_knn_bad_input", "check_index_knn_distance_bound", "check_index_knn_exact",
+    "check_index_query_takes_hint", "check_index_wrong_hint",
     "check_registrar", "check_registrar_degenerate_clouds", "check_registrar_fitness_and_stop_reason",
     "check_registrar_history_matches_result", "check_registrar_history_order", "check_registrar_history_records",
     "check_registrar_recovers_motion", "check_registrar_result_type",
@@ -405,6 +406,143 @@ def check_index_bad_input(component, registry=None) -> None:
         raise _Failed(f"{method} on {name} returned without raising InputError")
 
 
+_KNN_SMALL = 12  # the small target of the k-NN checks: 10 points and 2 duplicates, asked for more neighbours
+_KNN_SMALL_BOUND = 2.0  # a bound on it that leaves from 0 to all 12 neighbours, depending on the query
+
+
+@functools.lru_cache(maxsize=1)
+def _knn_problem() -> dict[str, Any]:
+    """cKDTree's k-NN distances (M x k, inf where none) for the index problem's queries, on its targets and on a
+    12-point target, by (target, k, bound); a target point exactly at the bound counts, as for ``query``."""
+    p = _index_problem()
+    small = np.vstack([p["targets"][:10], p["targets"][:2]])
+    problem: dict[Any, Any] = {"small": small}
+    for name, targets in (("targets", p["targets"]), ("small", small)):
+        tree = cKDTree(targets)
+        for k in (1, 7, 15):
+            for bound in (None, _BOUND, _BOUND / 3, _KNN_SMALL_BOUND):
+                upper = np.inf if bound is None else np.nextafter(bound, np.inf)
+                distances, rows = tree.query(p["queries"], k=k, distance_upper_bound=upper)
+                distances = np.reshape(distances, (len(p["queries"]), k))
+                distances.setflags(write=False)
+                problem[name, k, bound] = distances
+    small.setflags(write=False)
+    return problem
+
+
+def _knn_method(built: Any):
+    """The built index's ``query_knn``, or a failure saying it has none."""
+    method = getattr(built, "query_knn", None)
+    _require(callable(method), f"{type(built).__name__} has no query_knn(points, k, max_distance=None): every built "
+             "index answers k-nearest-neighbour queries (M x k distances ascending and rows, inf / -1 past the bound)")
+    return method
+
+
+def _knn_answer(built: Any, queries: np.ndarray, k: int, bound: float | None = None):
+    return _knn_method(built)(np.array(queries), k, bound)
+
+
+def _assert_knn(targets, queries, answer, expected, k: int, what: str) -> None:
+    """A k-NN answer agrees with cKDTree's ``expected`` distances (M x k, inf where none); ties in any order."""
+    m = len(queries)
+    what = f"{what}, k={k}"
+    _require(isinstance(answer, tuple) and len(answer) == 2, f"{what}: query_knn must return (distances, rows), "
+             f"got {type(answer).__name__}")
+    distances, rows = answer
+    _require(isinstance(distances, np.ndarray) and isinstance(rows, np.ndarray),
+             f"{what}: query_knn must return numpy arrays, got {type(distances).__name__} and {type(rows).__name__}")
+    _require(distances.shape == rows.shape == (m, k), f"{what}: expected two arrays of shape ({m}, {k}) (always "
+             f"2-D, k == 1 too), got {distances.shape} and {rows.shape}")
+    _require(distances.dtype == np.float64 and rows.dtype == np.int64,
+             f"{what}: query_knn must return float64 distances and int64 rows, got {distances.dtype} and {rows.dtype}")
+    hit = np.isfinite(expected)
+    found = np.isfinite(distances)
+    _require(not (hit & ~found).any(), lambda: f"{what}: {(hit & ~found).sum()} of {hit.sum()} neighbours missing "
+             f"(inf or NaN) though they lie within the bound and the target (first: query "
+             f"{np.argwhere(hit & ~found)[0][0]})")
+    extra = ~hit & found
+    _require(not extra.any(), lambda: f"{what}: {extra.sum()} neighbours given beyond the distance bound or past the "
+             f"number of target points (first: query {np.argwhere(extra)[0][0]}, place {np.argwhere(extra)[0][1]}, "
+             f"distance {distances[tuple(np.argwhere(extra)[0])]:.6g}); those must be (inf, -1)")
+    _require((distances[~hit] == np.inf).all(), f"{what}: a missing neighbour must have distance inf")
+    _require((rows[~hit] == -1).all(), lambda: f"{what}: a missing neighbour must have row -1 (found "
+             f"{rows[~hit][rows[~hit] != -1][:3]})")
+    _require((distances[:, 1:] >= distances[:, :-1]).all(), lambda: f"{what}: distances are not ascending in row "
+             f"{np.flatnonzero(~(distances[:, 1:] >= distances[:, :-1]).all(axis=1))[0]}")
+    close = np.isclose(distances[hit], expected[hit], rtol=1e-9, atol=1e-12)
+    if not close.all():
+        first = tuple(np.argwhere(hit)[np.flatnonzero(~close)[0]])
+        raise _Failed(f"{what}: distances differ from cKDTree's at {(~close).sum()} of {hit.sum()} places "
+                      f"(first: query {first[0]}, place {first[1]}, {distances[first]:.9g} instead of "
+                      f"{expected[first]:.9g})")
+    picked = rows[hit]
+    _require(((picked >= 0) & (picked < len(targets))).all(), lambda: f"{what}: rows outside [0, {len(targets)}) "
+             f"(first: {picked[(picked < 0) | (picked >= len(targets))][0]})")
+    actual = np.linalg.norm(targets[np.where(hit, rows, 0)] - queries[:, None, :], axis=2)
+    close = np.isclose(actual[hit], distances[hit], rtol=1e-9, atol=1e-12)
+    if not close.all():
+        first = tuple(np.argwhere(hit)[np.flatnonzero(~close)[0]])
+        raise _Failed(f"{what}: {(~close).sum()} returned rows are not at their distance (first: query {first[0]}, "
+                      f"place {first[1]}: row {rows[first]} lies at {actual[first]:.9g}, not {distances[first]:.9g})")
+    ordered = np.sort(np.where(hit, rows, -1 - np.arange(k)), axis=1)
+    twice = (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
+    _require(not twice.any(), lambda: f"{what}: {twice.sum()} queries list a row twice (first: query "
+             f"{np.flatnonzero(twice)[0]}); each of k neighbours is a different target row, duplicates included")
+
+
+@_named_check("index")
+def check_index_knn_exact(component, registry=None) -> None:
+    """``query_knn``: the exact k nearest (as cKDTree; k = 1, 7), ascending, rows at their distances; k > N gives
+    (inf, -1) past the N-th; no queries give 0 x k arrays."""
+    p, q = _index_problem(), _knn_problem()
+    index = _create("index", component, registry)
+    built = _build(index, p["targets"])
+    for k in (1, 7):
+        _assert_knn(p["targets"], p["queries"], _knn_answer(built, p["queries"], k), q["targets", k, None], k,
+                    "no bound")
+    small = _build(index, q["small"])
+    _assert_knn(q["small"], p["queries"], _knn_answer(small, p["queries"], 15), q["small", 15, None], 15,
+                f"no bound, a target of {_KNN_SMALL} points")
+    for k in (1, 7):
+        distances, rows = _knn_answer(built, np.zeros((0, 3)), k)
+        _require(np.shape(distances) == np.shape(rows) == (0, k),
+                 f"no queries, k={k}: expected two arrays of shape (0, {k}), got {np.shape(distances)} and "
+                 f"{np.shape(rows)}")
+
+
+@_named_check("index")
+def check_index_knn_distance_bound(component, registry=None) -> None:
+    """``query_knn`` with ``max_distance``: exact neighbours within it, (inf, -1) in every place past it."""
+    p, q = _index_problem(), _knn_problem()
+    index = _create("index", component, registry)
+    built = _build(index, p["targets"])
+    for bound in (_BOUND, _BOUND / 3):
+        for k in (1, 7):
+            _assert_knn(p["targets"], p["queries"], _knn_answer(built, p["queries"], k, bound),
+                        q["targets", k, bound], k, f"max_distance={bound:g}")
+    small = _build(index, q["small"])
+    _assert_knn(q["small"], p["queries"], _knn_answer(small, p["queries"], 15, _KNN_SMALL_BOUND),
+                q["small", 15, _KNN_SMALL_BOUND], 15,
+                f"max_distance={_KNN_SMALL_BOUND:g}, a target of {_KNN_SMALL} points")
+
+
+@_named_check("index")
+def check_index_knn_bad_input(component, registry=None) -> None:
+    """``query_knn``: an InputError for k = 0, k = 2.5 and for points that are not N x 3."""
+    p = _index_problem()
+    built = _build(_create("index", component, registry), p["targets"])
+    method = _knn_method(built)
+    for name, points, k in (("k=0", p["queries"][:5], 0), ("k=2.5", p["queries"][:5], 2.5),
+                            ("N x 2 points", np.zeros((4, 2)), 3)):
+        try:
+            method(np.array(points), k)
+        except InputError:
+            continue
+        except Exception as exc:
+            raise _Failed(f"query_knn on {name} raised {type(exc).__name__} ({exc}), not InputError") from exc
+        raise _Failed(f"query_knn on {name} returned without raising InputError")
+
+
 # samplers ---------------------------------------------------------------------------------------------------
 def _input_cloud(cloud: PointCloud | None) -> PointCloud:
     """A cloud of its own for one check: ``cloud`` copied, or a small Bunny mesh (faces: mesh samplers run too)."""
@@ -498,6 +636,14 @@ class _ReferenceIndex:
     def query(self, points, max_distance=None, hint=None):
         bound = np.inf if max_distance is None else max_distance
         distances, rows = self._tree.query(np.asarray(points, dtype=np.float64), distance_upper_bound=bound)
+        rows = rows.astype(np.int64)
+        rows[rows == self._tree.n] = -1
+        return distances, rows
+
+    def query_knn(self, points, k, max_distance=None):
+        bound = np.inf if max_distance is None else max_distance
+        distances, rows = self._tree.query(np.asarray(points, dtype=np.float64), k=[*range(1, k + 1)],
+                                           distance_upper_bound=bound)
         rows = rows.astype(np.int64)
         rows[rows == self._tree.n] = -1
         return distances, rows
@@ -657,7 +803,9 @@ def check_index(component, registry: Registry | None = None) -> None:
     points, with and without a distance bound, with good, wrong and no hints;
     (inf, -1) for misses; float64 distances and int64 rows; ``query`` takes
     ``hint``; ``build`` returns a new object and leaves the index unchanged;
-    an InputError for bad input.
+    an InputError for bad input.  ``query_knn``: the exact k nearest, as M x k
+    arrays, ascending, (inf, -1) past the bound or the N-th neighbour, and an
+    InputError for a bad ``k`` or bad points.
     """
     _run_checks("index", component, registry)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
-from regpipe.kit import check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit import check_k, check_max_distance, check_points, check_target, mark_misses
 
 from regpipe_open3d._library import o3d
 
@@ -41,4 +41,19 @@ class BuiltOpen3DKDTree:
         for row, point in enumerate(points):
             _, index, distance = search(point, 1)
             indices[row], squared[row] = index[0], distance[0]
+        return mark_misses(np.sqrt(squared), indices, bound)
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours, one ``search_knn_vector_3d(point, k)`` per point: M x k distances (ascending)
+        and rows, inf / -1 past the bound and past the N-th neighbour."""
+        points = check_points(points, "open3d-kdtree query_knn")
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        search = self.tree.search_knn_vector_3d
+        indices = np.full((len(points), k), -1, dtype=np.int64)
+        squared = np.full((len(points), k), np.inf)
+        for row, point in enumerate(points):
+            found, index, distance = search(point, k)  # at most min(k, N), nearest first
+            indices[row, :found] = np.asarray(index)[:found]
+            squared[row, :found] = np.asarray(distance)[:found]
         return mark_misses(np.sqrt(squared), indices, bound)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 import small_gicp
-from regpipe.kit import check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit import check_k, check_max_distance, check_points, check_target, mark_misses
 
 from regpipe_small_gicp._threads import resolve, threads_field
 
@@ -34,6 +34,20 @@ class BuiltSmallGICPKDTree:
         points = check_points(points, "small-gicp-kdtree query")
         bound = check_max_distance(max_distance)
         return nearest(self.tree, points, bound, resolve(self.index.num_threads))
+
+    def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
+        """Exact k nearest neighbours (``KdTree.batch_knn_search``): M x k distances (ascending) and rows,
+        inf / -1 past the bound and past the N-th neighbour."""
+        points = check_points(points, "small-gicp-kdtree query_knn")
+        k = check_k(k)
+        bound = check_max_distance(max_distance)
+        if not len(points):
+            return np.empty((0, k)), np.empty((0, k), dtype=np.int64)
+        indices, squared = self.tree.batch_knn_search(points, k, resolve(self.index.num_threads))
+        indices = np.ascontiguousarray(indices).view(np.int64).reshape(len(points), k).copy()  # "none": -1
+        distances = np.sqrt(np.asarray(squared, dtype=np.float64).reshape(len(points), k))
+        distances[indices < 0] = np.inf  # past the N-th neighbour
+        return mark_misses(distances, indices, bound)
 
 
 def nearest(tree: small_gicp.KdTree, points: np.ndarray, bound: float, threads: int):

@@ -106,6 +106,34 @@ def test_kdtree_agrees_with_regpipes_kdtree():
     assert (indices == -1).any() and (indices >= 0).any()  # the bound really cut some
 
 
+
+def test_kdtree_index_knn_agrees_with_regpipes_kdtree():
+    rng = np.random.default_rng(5)
+    targets, queries = rng.normal(size=(1500, 3)), rng.normal(size=(300, 3)) * 1.5
+    targets[1000:1100] = targets[:100]  # duplicates: separate neighbours at the same distance
+    ours = regpipe.create("index", "small-gicp-kdtree").build(targets)
+    reference = regpipe.create("index", "kdtree").build(targets)
+    for k in (1, 5, 20):
+        for bound in (None, 0.3):
+            distances, rows = ours.query_knn(queries, k, bound)
+            expected, _ = reference.query_knn(queries, k, bound)
+            assert distances.shape == rows.shape == (len(queries), k)
+            assert distances.dtype == np.float64 and rows.dtype == np.int64
+            np.testing.assert_allclose(distances, expected, rtol=1e-12)
+            np.testing.assert_array_equal(rows == -1, np.isinf(expected))
+            hit = rows >= 0
+            np.testing.assert_allclose(np.linalg.norm(targets[np.where(hit, rows, 0)] - queries[:, None], axis=2)[hit],
+                                       expected[hit], rtol=1e-12)
+    small = regpipe.create("index", "small-gicp-kdtree").build(targets[:4])
+    distances, rows = small.query_knn(queries, 6)  # k > N: (inf, -1) past the 4th
+    assert (rows[:, 4:] == -1).all() and np.isinf(distances[:, 4:]).all()
+    assert (np.sort(rows[:, :4], axis=1) == np.arange(4)).all()
+    distances, rows = small.query_knn(np.zeros((0, 3)), 3)
+    assert distances.shape == rows.shape == (0, 3)
+    for k in (0, 2.5):
+        with pytest.raises(InputError, match="k must be an integer"):
+            small.query_knn(queries, k)
+
 def test_kdtree_build_returns_a_new_built_index():
     index = regpipe.create("index", "small-gicp-kdtree(num_threads=1)")
     rng = np.random.default_rng(4)

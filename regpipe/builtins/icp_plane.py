@@ -1,0 +1,191 @@
+"""Point-to-plane ICP (Chen & Medioni 1991; the linearised step of Low 2004), on regpipe.kit's ICP loop.
+
+Each pair's residual is its distance along the target's normal, so a source
+point may slide along the surface: on real scans that is what lets the
+overlap settle where point-to-point pairs drag it.  Target normals come from
+the cloud (PLY nx/ny/nz) when it has them, otherwise from PCA over each
+target point's ``normal_neighbours`` nearest neighbours, found by the
+pipeline's index; that estimate is part of the registration's time.  A
+robust kernel reweights the pairs each iteration (IRLS on the point-to-plane
+residual).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import attrs
+import numpy as np
+from numba import njit, prange
+
+from regpipe.cloud import PointCloud
+from regpipe.component import Component
+from regpipe.errors import InputError, PluginError
+from regpipe.hookspecs import hookimpl
+from regpipe.kit import ICPLoop, Matches, Pairing, at_least_one, index_name, nearest, positive
+from regpipe.kit.alignment import solve_linearised
+from regpipe.kit.normals import pca_normals
+from regpipe.kit.robust import KERNELS
+from regpipe.protocols import BuiltIndex
+
+Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
+_KERNEL_IDS = {name: i for i, name in enumerate(KERNELS)}
+
+
+@njit(cache=True, inline="always")
+def _weight(kernel: int, residual: float, scale: float) -> float:
+    """The IRLS weight of regpipe.kit.robust, for one residual (kernel numbered as in KERNELS)."""
+    if kernel == 0:
+        return 1.0
+    u = abs(residual) / scale
+    if kernel == 1:
+        return 1.0 if u <= 1.0 else 1.0 / u
+    if kernel == 2:
+        return 1.0 / (1.0 + u * u)
+    if kernel == 3:
+        v = 1.0 + u * u
+        return 1.0 / (v * v)
+    if u > 1.0:
+        return 0.0
+    v = 1.0 - u * u
+    return v * v
+
+
+@njit(parallel=True, cache=True)
+def _plane_system(moved, target, normals, valid, rows, centre, kernel, scale):
+    """One pass over the pairs: the weighted 6 x 6 normal equations, pair count and squared point distances.
+
+    Returns (a flattened 6 x 6, b 6, kept pairs, sum of squared point-to-point
+    distances of the kept pairs, rows outside [-1, len(target))).
+    Coordinates about ``centre`` (a point near the clouds) keep precision.
+    """
+    m = rows.shape[0]
+    n = target.shape[0]
+    chunks = max(1, min(m // 256, 64))
+    partial = np.zeros((chunks, 44))
+    bad = np.zeros(chunks, np.int64)
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    for c in prange(chunks):
+        acc = np.zeros(44)
+        jac = np.empty(6)
+        broken = 0
+        for i in range(c * m // chunks, (c + 1) * m // chunks):
+            j = rows[i]
+            if j < 0 or j >= n:
+                if j != -1:
+                    broken += 1
+                continue
+            if not valid[j]:
+                continue
+            s0, s1, s2 = moved[i, 0] - cx, moved[i, 1] - cy, moved[i, 2] - cz
+            d0, d1, d2 = s0 - (target[j, 0] - cx), s1 - (target[j, 1] - cy), s2 - (target[j, 2] - cz)
+            n0, n1, n2 = normals[j, 0], normals[j, 1], normals[j, 2]
+            r = d0 * n0 + d1 * n1 + d2 * n2
+            w = _weight(kernel, r, scale)
+            if w <= 0.0:
+                continue
+            jac[0], jac[1], jac[2] = s1 * n2 - s2 * n1, s2 * n0 - s0 * n2, s0 * n1 - s1 * n0
+            jac[3], jac[4], jac[5] = n0, n1, n2
+            for a in range(6):
+                wa = w * jac[a]
+                for b in range(a, 6):
+                    acc[a * 6 + b] += wa * jac[b]
+                acc[36 + a] -= wa * r
+            acc[42] += 1.0
+            acc[43] += d0 * d0 + d1 * d1 + d2 * d2
+        partial[c] = acc
+        bad[c] = broken
+    total = partial.sum(axis=0)
+    a = total[:36].copy().reshape(6, 6)
+    for r_ in range(6):
+        for c_ in range(r_):
+            a[r_, c_] = a[c_, r_]
+    return a, total[36:42].copy(), total[42], total[43], bad.sum()
+
+
+@attrs.frozen
+class PlaneMatches(Matches):
+    """Matches summarised by their point-to-plane normal equations (see _plane_system)."""
+
+    system: np.ndarray = None  # 6 x 6
+    rhs: np.ndarray = None  # 6
+    centre: np.ndarray = None
+
+
+@attrs.frozen
+class Normals:
+    """A target's unit normals and which of them exist (points with too few neighbours have none)."""
+
+    vectors: np.ndarray
+    valid: np.ndarray
+
+
+def _kernel_scale(instance, attribute, value) -> None:
+    positive(instance, attribute, value)
+    if instance.kernel != "none" and value is None:
+        raise ValueError(f"kernel {instance.kernel!r} needs a kernel_scale (the residual, in target units, "
+                         "where it starts to down-weight pairs)")
+
+
+@attrs.frozen(kw_only=True)
+class PointToPlaneICP(ICPLoop):
+    """Point-to-plane ICP: nearest-neighbour pairs, residuals along target normals, a Gauss-Newton step each iteration.
+
+    Stops as ``icp`` does (regpipe.kit.ICPLoop), and with
+    ``degenerate-correspondences`` when the pairs leave a motion free (all on
+    one plane, a sphere or a cylinder).
+    """
+
+    kernel: Kernel = attrs.field(
+        default="none", validator=attrs.validators.in_(KERNELS),
+        metadata={"doc": "robust kernel on the point-to-plane residual: " + ", ".join(KERNELS)},
+    )
+    kernel_scale: float | None = attrs.field(
+        default=None, validator=_kernel_scale,
+        metadata={"doc": "residual where the kernel starts to down-weight (target units; needed with a kernel)"},
+    )
+    normal_neighbours: int = attrs.field(
+        default=20, validator=at_least_one,
+        metadata={"doc": "neighbours for each target normal (PCA), when the target has no normals of its own"},
+    )
+
+    def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Normals:
+        return target_normals(target, index, self.normal_neighbours)
+
+    def match(self, pairing: Pairing) -> Matches:
+        moved, target, index, prepared = pairing.moved, pairing.target, pairing.index, pairing.prepared
+        _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
+        centre = moved[0] if len(moved) else np.zeros(3)
+        kernel = _KERNEL_IDS[self.kernel]
+        scale = 1.0 if self.kernel_scale is None else float(self.kernel_scale)
+        system, rhs, count, squared, bad = _plane_system(
+            moved, target, prepared.vectors, prepared.valid, rows, centre, kernel, scale)
+        if bad:
+            raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
+        rmse = float(np.sqrt(squared / count)) if count else 0.0
+        return PlaneMatches(rows, int(count), rmse, system=system, rhs=rhs, centre=centre)
+
+    def update(self, matches: PlaneMatches) -> tuple[np.ndarray, np.ndarray]:
+        return solve_linearised(matches.system, matches.rhs, matches.centre)
+
+
+def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int) -> Normals:
+    """The target's own normals (made unit length), or PCA normals over its ``neighbours`` nearest points."""
+    if target.normals is not None:
+        lengths = np.linalg.norm(target.normals, axis=1)
+        valid = lengths > 0
+        vectors = np.divide(target.normals, lengths[:, None], out=np.zeros_like(target.normals),
+                            where=valid[:, None])
+        return Normals(vectors, valid)
+    query_knn = getattr(index, "query_knn", None)
+    if query_knn is None:
+        raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
+                         "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
+    _, rows = query_knn(target.points, min(neighbours, len(target)))
+    vectors, valid = pca_normals(target.points, rows)
+    return Normals(vectors, valid)
+
+
+@hookimpl
+def regpipe_components():
+    return [Component("registrar", "icp-plane", PointToPlaneICP, aliases=("icp-point-to-plane",))]

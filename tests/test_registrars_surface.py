@@ -1,0 +1,143 @@
+"""icp-plane and gicp: exact on moved copies, accurate on real scans, robust kernels, degenerate shapes, history."""
+
+import numpy as np
+import pytest
+
+import regpipe
+from regpipe import PointCloud, RigidTransform, SpecError
+from regpipe.kit.normals import pca_normals
+from regpipe.testing import check_registrar
+
+from conftest import moved
+
+REGISTRARS = ["icp-plane", "gicp"]
+
+
+def register(spec, source, target, initial=None, index="kdtree"):
+    registrar = regpipe.create("registrar", spec)
+    built = regpipe.create("index", index).build(target.points)
+    return registrar.register(source, target, initial or RigidTransform.identity(), built)
+
+
+def angle(result, truth):
+    return (result.transform @ truth.inverse()).angle_deg
+
+
+@pytest.fixture(scope="module")
+def subset(bunny):
+    return bunny.select(np.arange(0, len(bunny), 4))
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_exact_copies_register_exactly(spec, subset):
+    truth = moved(15.0, 0.02, subset.diagonal)
+    result = register(spec, subset, subset.transformed(truth))
+    assert result.converged, result.stop_reason
+    assert angle(result, truth) < 1e-4
+    assert np.linalg.norm(result.transform.translation - truth.translation) < 1e-6 * subset.diagonal
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+@pytest.mark.parametrize("index", ["warm-kdtree", "brute", "delaunay"])
+def test_every_index_gives_the_same_answer(spec, index, subset):
+    truth = moved(10.0, 0.01, subset.diagonal)
+    target = subset.transformed(truth)
+    reference = register(spec, subset, target)
+    other = register(spec, subset, target, index=index)
+    np.testing.assert_allclose(other.transform.matrix, reference.transform.matrix, atol=1e-9)
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_real_scans_register_to_a_tenth_of_a_degree(spec):
+    source = regpipe.datasets.load("stanford-bunny-scans/bun045")
+    target = regpipe.datasets.load("stanford-bunny-scans/bun000")
+    truth = regpipe.datasets.relative_pose("bun045", "bun000")
+    result = register(f"{spec}(max_correspondence_distance=0.01)", source, target)
+    assert angle(result, truth) <= 0.1
+    point_to_point = register("icp(max_correspondence_distance=0.01)", source, target)
+    assert angle(point_to_point, truth) > 5 * angle(result, truth)  # why these registrars exist
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_history_is_recorded_like_icp(spec, subset):
+    truth = moved(10.0, 0.01, subset.diagonal)
+    result = register(f"{spec}(max_iterations=4, relative_rmse=0, relative_fitness=0, min_motion_rel=0)",
+                      subset, subset.transformed(truth))
+    assert result.stop_reason == "max-iterations" and result.iterations == 4
+    assert [h.iteration for h in result.history] == [0, 1, 2, 3, 4]
+    elapsed = [h.elapsed_s for h in result.history]
+    assert elapsed == sorted(elapsed) and elapsed[0] > 0  # iteration 0 comes after the normals: inside the time
+    assert all(h.correspondences == len(subset) and h.fitness == 1.0 for h in result.history)
+    assert result.history[-1].transform == result.transform
+    rmse = [h.rmse for h in result.history]
+    assert rmse[-1] < 1e-3 * rmse[0]
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_the_contract_holds(spec):
+    check_registrar(spec)
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+@pytest.mark.parametrize("shape", ["plane", "sphere", "line"])
+def test_shapes_that_leave_a_motion_free_stop_with_a_reason(spec, shape):
+    rng = np.random.default_rng(2)
+    if shape == "plane":
+        points = np.c_[rng.uniform(-1, 1, size=(400, 2)), np.zeros(400)]
+    elif shape == "sphere":
+        points = rng.normal(size=(400, 3))
+        points /= np.linalg.norm(points, axis=1, keepdims=True)
+    else:
+        points = np.outer(np.linspace(0, 1, 400), [1.0, 2.0, 3.0])
+    # the sphere with its exact normals: estimated ones from 400 points pin its rotation a little
+    cloud = PointCloud(points, normals=points if shape == "sphere" else None)
+    result = register(spec, cloud, cloud.transformed(RigidTransform.from_rotvec([0, 0, 0.01], [0.01, 0, 0])))
+    assert result.stop_reason == "degenerate-correspondences" and not result.converged
+    assert np.isfinite(result.transform.matrix).all()
+    assert "undetermined" in result.notes or "coincide" in result.notes
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+@pytest.mark.parametrize("kernel", ["huber", "cauchy", "geman-mcclure", "tukey"])
+def test_robust_kernels_discount_points_without_a_counterpart(spec, kernel, subset):
+    truth = moved(3.0, 0.005, subset.diagonal)
+    target = subset.transformed(truth)
+    source_points = subset.points.copy()
+    far = np.random.default_rng(3).choice(len(subset), len(subset) // 5, replace=False)
+    source_points[far] += 0.03 * subset.diagonal * np.array([0.3, 0.9, -0.3])  # a fifth of the source displaced
+    source = PointCloud(source_points)
+    plain = register(spec, source, target)
+    robust = register(f"{spec}(kernel={kernel!r}, kernel_scale={0.002 * subset.diagonal!r})", source, target)
+    assert angle(robust, truth) < 0.5 * angle(plain, truth)
+    assert angle(robust, truth) < 0.05
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_a_kernel_needs_a_scale(spec):
+    with pytest.raises(SpecError, match="kernel 'huber' needs a kernel_scale"):
+        regpipe.create("registrar", f"{spec}(kernel='huber')")
+    with pytest.raises(SpecError, match="kernel"):
+        regpipe.create("registrar", f"{spec}(kernel='welsch', kernel_scale=1.0)")
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_a_clouds_own_normals_are_used(spec, subset):
+    truth = moved(10.0, 0.01, subset.diagonal)
+    target = subset.transformed(truth)
+    _, rows = regpipe.create("index", "kdtree").build(target.points).query_knn(target.points, 20)
+    normals, _ = pca_normals(target.points, rows)
+    same = register(spec, subset, PointCloud(target.points, normals=normals))
+    estimated = register(spec, subset, target)
+    np.testing.assert_allclose(same.transform.matrix, estimated.transform.matrix, atol=1e-9)
+    wrong = PointCloud(target.points, normals=np.tile([0.0, 0.0, 1.0], (len(target), 1)))
+    assert not np.allclose(register(spec + "(max_iterations=3)", subset, wrong).transform.matrix,
+                           estimated.transform.matrix, atol=1e-6)
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_listed_with_documented_parameters(spec):
+    component = regpipe.default_registry().lookup("registrar", spec).component
+    params = {p.name: p for p in component.params}
+    assert {"kernel", "kernel_scale", "normal_neighbours", "max_time_s", "max_iterations"} <= set(params)
+    assert all(p.doc for p in params.values())
+    assert params["normal_neighbours"].default == 20

@@ -138,6 +138,19 @@ def test_a_clouds_own_normals_are_used(spec, subset):
 def test_listed_with_documented_parameters(spec):
     component = regpipe.default_registry().lookup("registrar", spec).component
     params = {p.name: p for p in component.params}
-    assert {"kernel", "kernel_scale", "normal_neighbours", "max_time_s", "max_iterations"} <= set(params)
+    assert {"kernel", "kernel_scale", "normal_neighbours", "normal_radius", "max_time_s", "max_iterations"} <= set(params)
     assert all(p.doc for p in params.values())
     assert params["normal_neighbours"].default == 20
+
+
+@pytest.mark.parametrize("spec", REGISTRARS)
+def test_a_normal_radius_keeps_far_points_out_of_the_normals(spec, subset):
+    truth = moved(10.0, 0.01, subset.diagonal)
+    target = subset.transformed(truth)
+    wide = register(f"{spec}(normal_radius={10 * subset.diagonal!r})", subset, target)  # every neighbour within it
+    plain = register(spec, subset, target)
+    np.testing.assert_allclose(wide.transform.matrix, plain.transform.matrix, atol=1e-12)
+    tight = register(f"{spec}(normal_radius={1e-6 * subset.diagonal!r})", subset, target)  # no point has 3 neighbours
+    assert tight.stop_reason == "too-few-correspondences" and tight.fitness == 0.0
+    with pytest.raises(SpecError, match="normal_radius"):
+        regpipe.create("registrar", f"{spec}(normal_radius=0.0)")

@@ -22,6 +22,10 @@ CASES = [
     ("lloyd(n=2000)", "kdtree", "icp(max_iterations=3)"),
     ("lloyd(n=1500, projection='snap', init='voxel', weighting='points')", "kdtree", "icp(max_iterations=3)"),
     ("lloyd(n=1500, projection='none', init='random', from_faces=False)", "kdtree", "icp(max_iterations=3)"),
+    ("identity", "warm-kdtree", "icp-plane(max_iterations=5)"),
+    ("voxel(size=0.004)", "delaunay", "icp-plane(max_iterations=3, kernel='tukey', kernel_scale=0.01)"),
+    ("random(n=2000)", "warm-kdtree", "gicp(max_iterations=5, max_correspondence_distance=0.01)"),
+    ("identity", "brute", "gicp(max_iterations=3, kernel='huber', kernel_scale=0.005)"),
 ]
 
 SCRIPT = textwrap.dedent("""

@@ -7,7 +7,8 @@ covariances combined (the source's turned by the current estimate), and a
 Gauss-Newton step on the linearised rotation minimises the sum.  Target
 normals come from the target cloud or PCA over the pipeline's index; source
 normals from the source cloud or PCA over a k-d tree of the source (scipy),
-both inside the registration's time.
+both inside the registration's time (``normal_neighbours`` nearest points,
+within ``normal_radius`` if set).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
-from regpipe.kit import ICPLoop, Matches, Pairing, at_least_one, index_name, nearest
+from regpipe.kit import ICPLoop, Matches, Pairing, at_least_one, index_name, nearest, positive
 from regpipe.kit.alignment import solve_linearised
 from regpipe.kit.normals import pca_normals
 from regpipe.kit.robust import KERNELS
@@ -156,10 +157,14 @@ class GeneralizedICP(ICPLoop):
         default=20, validator=at_least_one,
         metadata={"doc": "neighbours for each normal (PCA), for clouds without normals of their own"},
     )
+    normal_radius: float | None = attrs.field(
+        default=None, validator=positive,
+        metadata={"doc": "only neighbours this close count for a normal (None: the nearest, however far)"},
+    )
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> BothNormals:
-        return BothNormals(own_normals(source, self.normal_neighbours),
-                           target_normals(target, index, self.normal_neighbours))
+        return BothNormals(own_normals(source, self.normal_neighbours, self.normal_radius),
+                           target_normals(target, index, self.normal_neighbours, self.normal_radius))
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared
@@ -179,13 +184,17 @@ class GeneralizedICP(ICPLoop):
         return solve_linearised(matches.system, matches.rhs, matches.centre, matches.constraints)
 
 
-def own_normals(cloud: PointCloud, neighbours: int) -> Normals:
+def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None) -> Normals:
     """A cloud's own normals, or PCA normals over a k-d tree of its points (the source has no index of its own)."""
     if cloud.normals is not None:
         return target_normals(cloud, None, neighbours)
     k = min(neighbours, len(cloud))
-    _, rows = cKDTree(cloud.points).query(cloud.points, k=k, workers=-1)
-    vectors, valid = pca_normals(cloud.points, np.asarray(rows, dtype=np.int64).reshape(len(cloud), k))
+    tree = cKDTree(cloud.points)
+    _, rows = tree.query(cloud.points, k=[*range(1, k + 1)], distance_upper_bound=np.inf if radius is None else radius,
+                         workers=-1)
+    rows = np.asarray(rows, dtype=np.int64)
+    rows[rows == len(cloud)] = -1  # past the radius
+    vectors, valid = pca_normals(cloud.points, rows)
     return Normals(vectors, valid)
 
 

@@ -4,8 +4,9 @@ Each pair's residual is its distance along the target's normal, so a source
 point may slide along the surface: on real scans that is what lets the
 overlap settle where point-to-point pairs drag it.  Target normals come from
 the cloud (PLY nx/ny/nz) when it has them, otherwise from PCA over each
-target point's ``normal_neighbours`` nearest neighbours, found by the
-pipeline's index; that estimate is part of the registration's time.  A
+target point's ``normal_neighbours`` nearest neighbours (within
+``normal_radius``, if set), found by the pipeline's index; that estimate is
+part of the registration's time.  A
 robust kernel reweights the pairs each iteration (IRLS on the point-to-plane
 residual).
 """
@@ -148,9 +149,13 @@ class PointToPlaneICP(ICPLoop):
         default=20, validator=at_least_one,
         metadata={"doc": "neighbours for each target normal (PCA), when the target has no normals of its own"},
     )
+    normal_radius: float | None = attrs.field(
+        default=None, validator=positive,
+        metadata={"doc": "only neighbours this close count for a normal (None: the nearest, however far)"},
+    )
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Normals:
-        return target_normals(target, index, self.normal_neighbours)
+        return target_normals(target, index, self.normal_neighbours, self.normal_radius)
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, prepared = pairing.moved, pairing.target, pairing.index, pairing.prepared
@@ -169,8 +174,12 @@ class PointToPlaneICP(ICPLoop):
         return solve_linearised(matches.system, matches.rhs, matches.centre)
 
 
-def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int) -> Normals:
-    """The target's own normals (made unit length), or PCA normals over its ``neighbours`` nearest points."""
+def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radius: float | None = None) -> Normals:
+    """The target's own normals (made unit length), or PCA normals over its ``neighbours`` nearest points.
+
+    With ``radius``, only neighbours within it count (Open3D's hybrid search); a point with fewer than 3 has no
+    normal, and its pairs are dropped.
+    """
     if target.normals is not None:
         lengths = np.linalg.norm(target.normals, axis=1)
         valid = lengths > 0
@@ -181,7 +190,7 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int) -> No
     if query_knn is None:
         raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
                          "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
-    _, rows = query_knn(target.points, min(neighbours, len(target)))
+    _, rows = query_knn(target.points, min(neighbours, len(target)), radius)
     vectors, valid = pca_normals(target.points, rows)
     return Normals(vectors, valid)
 

@@ -16,6 +16,10 @@ so do the adapters under plugins/.  By concern:
 - the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``),
   :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
+Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals over
+``query_knn`` rows, orientation, plane covariances), regpipe.kit.robust (IRLS weights of
+robust kernels), regpipe.kit.features (FPFH descriptors).
+
 Warm-up helpers (tiny clouds to compile kernels on) are in regpipe.warmup;
 conformance checks for a plugin's tests in regpipe.testing.
 """

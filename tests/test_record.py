@@ -126,7 +126,9 @@ def test_records_of_earlier_versions_still_read():
     raw = json.loads(path.read_text().splitlines()[0])
     assert "correspondences" not in raw["history"][0] and "warmup_s" not in raw["timings"]  # written before them
     records = results.read(path)
-    assert len(records) == 220 and all(isinstance(r, RunRecord) for r in records)
+    assert len(records) == 260 and all(isinstance(r, RunRecord) for r in records)  # 220 old, 40 of today's format
+    newer = [r for r in records if r.pipeline in ("raw-icp-plane", "raw-gicp")]
+    assert len(newer) == 40 and all(r.history[0].correspondences is not None and r.transform for r in newer)
     first = records[0]
     assert first.history[0].correspondences is None and first.timings.warmup_s is None and first.transform is None
     assert first.fingerprint is None and first.history[0].rotation_error_deg == raw["history"][0]["rotation_error_deg"]

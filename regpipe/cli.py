@@ -111,6 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--target-sampler", default=None, help="spec for the target (default: --sampler)")
     run.add_argument("--index", default=DEFAULT_INDEX, help=f"neighbour index spec (default: {DEFAULT_INDEX})")
     run.add_argument("--registrar", default=DEFAULT_REGISTRAR, help=f"registrar spec (default: {DEFAULT_REGISTRAR})")
+    run.add_argument("--coarse", default=None, metavar="SPEC",
+                     help="a coarse (global) registrar run first; the registrar starts from its estimate")
     run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
     run.add_argument("--output", type=Path, help="write the aligned source cloud to this file (format by suffix, as --output of sample)")
@@ -274,7 +276,7 @@ def cmd_sample(args) -> int:
 
 
 def cmd_run(args) -> int:
-    pipeline = Pipeline(args.sampler, args.target_sampler, args.index, args.registrar)
+    pipeline = Pipeline(args.sampler, args.target_sampler, args.index, args.registrar, coarse=args.coarse)
     initial = RigidTransform.load(args.init) if args.init else None
     truth = RigidTransform.load(args.ground_truth) if args.ground_truth else None
     source, target = _load(args.source), _load(args.target)
@@ -352,8 +354,15 @@ def _print_run(report: RunReport) -> None:
             ["translation error", f"{e.translation:.3g} ({e.translation_rel:.3g} of the target diagonal)"
              if math.isfinite(e.translation_rel) else f"{e.translation:.3g} (the target diagonal is 0)"],
         ]
-    rows += [["time: sample / index / register / total [s]",
-              f"{t.sample_s:.3f} / {t.index_build_s:.3f} / {t.register_s:.3f} / {t.total_s:.3f}"],
+    if report.coarse is not None:
+        c, e = report.coarse, report.coarse_error
+        rows.insert(0, ["coarse stage", f"{c.stop_reason} ({'converged' if c.converged else 'not converged'})"
+                        + ("" if e is None else f", {e.rotation_deg:.3g} deg / {e.translation_rel:.3g} of the diagonal off")
+                        + (f"; {c.notes}" if c.notes else "")])
+    stages = "sample / index / register / total" if t.coarse_s is None else "sample / index / coarse / register / total"
+    times = [t.sample_s, t.index_build_s, t.register_s, t.total_s] if t.coarse_s is None else [
+        t.sample_s, t.index_build_s, t.coarse_s, t.register_s, t.total_s]
+    rows += [[f"time: {stages} [s]", " / ".join(f"{v:.3f}" for v in times)],
              ["warm-up before timing [s]", f"{t.warmup_s:.3f}" + (" (compiled; cached for later runs)"
                                                                  if t.warmup_s >= 1.0 else "")]]
     console = _console()

@@ -25,7 +25,7 @@ DEFAULT_SAMPLER, DEFAULT_INDEX, DEFAULT_REGISTRAR = "identity", "warm-kdtree", "
 
 @attrs.frozen
 class RunReport:
-    """Everything one run produced; errors are None without ground truth."""
+    """Everything one run produced; errors are None without ground truth, ``coarse*`` None without a coarse stage."""
 
     result: RegistrationResult
     timings: Timings
@@ -33,6 +33,8 @@ class RunReport:
     target_points: int
     error: PoseError | None
     history_errors: tuple[PoseError, ...] | None
+    coarse: RegistrationResult | None = None  # the coarse stage's estimate, where the fine registrar started
+    coarse_error: PoseError | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready data, the schema of ``regpipe run --json``: the run's RunRecord (regpipe/record.py).
@@ -45,7 +47,11 @@ class RunReport:
 
 @attrs.define(init=False)
 class Pipeline:
-    """A sampler (and optionally a different one for the target), an index and a registrar.
+    """A sampler (and optionally a different one for the target), an index, optionally a coarse stage, a registrar.
+
+    The coarse stage is a registrar too, one that need not start near the
+    answer (``fpfh-ransac``, ``open3d-fpfh-ransac``, ...): the fine registrar
+    starts from its estimate instead of ``initial``.
 
     Each part is a spec (``"voxel(size=0.002)"``, a mapping; ``"DIST:NAME"``
     where two distributions provide a name) or a ready object with the
@@ -59,6 +65,7 @@ class Pipeline:
     target_sampler: Sampler
     index: NeighborIndex | None
     registrar: Registrar
+    coarse: Registrar | None
 
     def __init__(
         self,
@@ -67,6 +74,7 @@ class Pipeline:
         index: Any = DEFAULT_INDEX,
         registrar: Any = DEFAULT_REGISTRAR,
         *,
+        coarse: Any = None,
         registry: Registry | None = None,
     ) -> None:
         registry = registry or default_registry()
@@ -75,12 +83,20 @@ class Pipeline:
             self.sampler if target_sampler is None else registry.resolve("sampler", target_sampler, where="target_sampler")
         )
         self.registrar = registry.resolve("registrar", registrar, where="registrar")
+        self.coarse = None if coarse is None else registry.resolve("registrar", coarse, where="coarse")
         self.index = registry.resolve("index", index, where="index")
+
+    @property
+    def _stages(self) -> list[Registrar]:
+        return [r for r in (self.coarse, self.registrar) if r is not None]
+
+    def _uses_index(self) -> bool:
+        return any(getattr(r, "uses_index", True) for r in self._stages)
 
     def warm_up(self) -> float:
         """Compile what the first run would (once per process); the seconds spent, 0.0 when already warm."""
-        parts = [self.sampler, self.target_sampler, self.registrar]
-        if getattr(self.registrar, "uses_index", True):
+        parts = [self.sampler, self.target_sampler, *self._stages]
+        if self._uses_index():
             parts.append(self.index)
         return warm_up(*parts)
 
@@ -111,26 +127,40 @@ class Pipeline:
         sampled_source = _checked_sample(self.sampler, source, source_rng, "sampler")
         sampled_target = _checked_sample(self.target_sampler, target, target_rng, "target_sampler")
         t1 = time.perf_counter()
-        index = None
-        if getattr(self.registrar, "uses_index", True):
-            index = self.index.build(sampled_target.points)
+        index = self.index.build(sampled_target.points) if self._uses_index() else None
         t2 = time.perf_counter()
-        result = self.registrar.register(sampled_source, sampled_target, initial, index)
+        coarse, t_coarse = None, t2  # the stages' times add up to total_s exactly
+        if self.coarse is not None:
+            coarse = self.coarse.register(sampled_source, sampled_target, initial, _index_for(self.coarse, index))
+            _check_result(self.coarse, coarse)
+            initial = coarse.transform
+            t_coarse = time.perf_counter()
+        result = self.registrar.register(sampled_source, sampled_target, initial, _index_for(self.registrar, index))
         t3 = time.perf_counter()
         _check_result(self.registrar, result)
-        error = history_errors = None
+        error = history_errors = coarse_error = None
         if ground_truth is not None:
             scale, centre = target.diagonal, source.points.mean(axis=0)
             error = pose_error(result.transform, ground_truth, scale, centre)
             history_errors = tuple(pose_error(h.transform, ground_truth, scale, centre) for h in result.history)
+            if coarse is not None:
+                coarse_error = pose_error(coarse.transform, ground_truth, scale, centre)
+        timings = Timings(t1 - t0, t2 - t1, t3 - t_coarse, t3 - t0, warmup_s,
+                          coarse_s=None if coarse is None else t_coarse - t2)
         return RunReport(
             result=result,
-            timings=Timings(t1 - t0, t2 - t1, t3 - t2, t3 - t0, warmup_s),
+            timings=timings,
             source_points=len(sampled_source),
             target_points=len(sampled_target),
             error=error,
             history_errors=history_errors,
+            coarse=coarse,
+            coarse_error=coarse_error,
         )
+
+
+def _index_for(registrar: Registrar, index):
+    return index if getattr(registrar, "uses_index", True) else None
 
 
 def _check_result(registrar: Registrar, result: Any) -> None:

@@ -33,7 +33,7 @@ from regpipe.result import finite_or_none
 if TYPE_CHECKING:  # only their attributes are read here
     from regpipe.metrics import PoseError
     from regpipe.pipeline import RunReport
-    from regpipe.result import IterationRecord
+    from regpipe.result import IterationRecord, RegistrationResult
 
 STATUSES = ("ok", "timeout", "error")
 
@@ -109,7 +109,8 @@ def _seconds(need: str | None = None):
 class Timings:
     """Wall-clock seconds per stage.
 
-    ``total_s`` is sample + index + register.  ``warmup_s``, outside it, is
+    ``total_s`` is sample + index + coarse + register (``coarse_s``: the coarse
+    stage, None without one; ``register_s`` is the fine registrar's).  ``warmup_s``, outside it, is
     what warming the components up cost before the timed stages (compiling
     kernels on a process's first run; 0.0 once warm): see regpipe.warmup.
     None: not measured (a task that failed or timed out has only its
@@ -121,6 +122,7 @@ class Timings:
     register_s: float | None = _seconds()
     total_s: float | None = _seconds()
     warmup_s: float | None = _seconds()
+    coarse_s: float | None = _seconds()
 
 
 @attrs.frozen(kw_only=True)
@@ -182,6 +184,37 @@ MATRIX = Kind(_is_matrix, "a 4 x 4 array of numbers")
 
 
 @attrs.frozen(kw_only=True)
+class CoarseStage:
+    """A coarse stage's estimate (where the fine registrar started) and its errors; null errors without ground truth."""
+
+    transform: tuple[tuple[float, ...], ...] | None = _value(MATRIX, converter=_matrix)
+    rotation_error_deg: float | None = _number()
+    translation_error: float | None = _number()
+    translation_error_rel: float | None = _number()
+    converged: bool | None = _value(BOOL)
+    stop_reason: str | None = _value(STRING)
+    notes: str | None = _value(STRING)
+
+    @classmethod
+    def of(cls, result: RegistrationResult, error: PoseError | None) -> CoarseStage:
+        return cls(transform=result.transform.tolist(), converged=result.converged, stop_reason=result.stop_reason,
+                   notes=result.notes, rotation_error_deg=None if error is None else error.rotation_deg,
+                   translation_error=None if error is None else error.translation,
+                   translation_error_rel=None if error is None else error.translation_rel)
+
+
+_COARSE_JSON = Kind(lambda v: isinstance(v, dict), "an object")
+COARSE = Kind(lambda v: isinstance(v, CoarseStage), "CoarseStage")
+
+
+def _read_coarse(value: Any, key: str) -> CoarseStage | None:
+    if value is None:
+        return None
+    _COARSE_JSON.check(value, key)
+    return _read(CoarseStage, value, key)
+
+
+@attrs.frozen(kw_only=True)
 class RunRecord:
     """One run: a bench task's (results.jsonl) or a lone one's (``regpipe run --json``, task keys null).
 
@@ -190,7 +223,8 @@ class RunRecord:
     its configuration's: bench/fingerprint.py), then what came of it (``status``, ``error``: the message of a
     failed task, ``success``: both errors under the sweep's thresholds), the errors against ground truth (null
     without it), the estimate, the sizes, the stage times, ``time_to_accuracy_s`` (the registration time at which
-    an iteration first met both thresholds), the registrar's ``notes`` and the per-iteration ``history``.
+    an iteration first met both thresholds), the registrar's ``notes``, the ``coarse`` stage's estimate and errors
+    (null without one) and the fine registrar's per-iteration ``history``.
     """
 
     problem: str | None = _value(STRING, "task")
@@ -217,6 +251,7 @@ class RunRecord:
     timings: Timings | None = _value(TIMINGS, "ok", read=_read_timings)
     time_to_accuracy_s: float | None = _seconds()
     notes: str | None = _value(STRING)
+    coarse: CoarseStage | None = _value(COARSE, read=_read_coarse)  # null: no coarse stage
     history: tuple[HistoryRow, ...] = _value(HISTORY, "ok", (), read=_read_history, converter=tuple)
 
     @property
@@ -251,6 +286,7 @@ class RunRecord:
             stop_reason=r.stop_reason, fitness=r.fitness, inlier_rmse=r.inlier_rmse,
             source_points=report.source_points, target_points=report.target_points, timings=report.timings,
             time_to_accuracy_s=time_to_accuracy, notes=r.notes,
+            coarse=None if report.coarse is None else CoarseStage.of(report.coarse, report.coarse_error),
             history=tuple(HistoryRow.of(state, error) for state, error in zip(r.history, errors)),
         )
 

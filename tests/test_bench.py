@@ -92,7 +92,7 @@ def test_config_tables_are_attrs_classes_checked_in_one_place():
         Synthetic(name="a", dataset="x", outliers=2)
     with pytest.raises(SpecError, match=r"^problems\[0\]\.pairs: unknown key; known keys: base_sampler, dataset, "):
         parse_config({"problems": [{"name": "a", "dataset": "x", "pairs": []}], "pipelines": {"p": {}}})
-    with pytest.raises(SpecError, match=r"^pipelines\.p\.name: unknown key; known keys: index, registrar, sampler, "
+    with pytest.raises(SpecError, match=r"^pipelines\.p\.name: unknown key; known keys: coarse, index, registrar, sampler, "
                                         r"target_sampler$"):  # a pipeline's name is its table's
         parse_config({"problems": [{"name": "a", "dataset": "x"}], "pipelines": {"p": {"name": "q"}}})
     scans = parse_config({"problems": [{"name": "s", "type": "scan-pairs", "pairs": [["bun045", "bun000"]]}],
@@ -166,6 +166,38 @@ def test_task_record_and_time_to_accuracy(config_file):
     assert record["time_to_accuracy_s"] == (reached[0] if reached else None)
     assert record["success"] == (record["rotation_error_deg"] < 1.0 and record["translation_error_rel"] < 0.01)
     json.dumps(record, allow_nan=False)
+
+
+def test_a_pipeline_with_a_coarse_stage(config_file, tmp_path):
+    from regpipe.bench.fingerprint import fingerprints, resolved_pipeline
+    from regpipe.bench.summary import summarise
+
+    with_coarse = SMALL + """[pipelines.two-stage]
+sampler = "random(n=1500)"
+coarse = "icp(max_iterations=3, max_correspondence_distance=0.02)"
+registrar = "icp(max_iterations=15, max_correspondence_distance=0.02)"
+"""
+    path = tmp_path / "coarse.toml"
+    path.write_text(with_coarse)
+    config, plain = load_config(path), load_config(config_file)
+    check_components(config)
+    assert str(config.pipeline("two-stage").coarse) == "icp(max_iterations=3, max_correspondence_distance=0.02)"
+    # pipelines without a coarse stage keep the fingerprints they had before the key existed
+    from regpipe import default_registry
+
+    assert "coarse" not in resolved_pipeline(config.pipeline("random"), default_registry())
+    assert {k: v for k, v in fingerprints(config).items() if k[1] != "two-stage"} == fingerprints(plain)
+    task = next(t for t in tasks_of(config) if t.problem == "bunny" and t.pipeline == "two-stage")
+    record = run_task(payload(config, task))
+    assert record["status"] == "ok", record["error"]
+    assert record["coarse"]["stop_reason"] == "max-iterations" and record["timings"]["coarse_s"] > 0
+    assert record["history"][0]["rotation_error_deg"] == pytest.approx(record["coarse"]["rotation_error_deg"])
+    row = summarise([record])[0]
+    assert row["coarse_rotation_error_deg_median"] == pytest.approx(record["coarse"]["rotation_error_deg"])
+    assert row["coarse_s_median"] == record["timings"]["coarse_s"]
+    with pytest.raises(SpecError, match="pipelines.bad.coarse: unknown registrar 'voxl'"):
+        check_components(parse_config({"problems": [{"name": "a", "dataset": "stanford-bunny"}],
+                                       "pipelines": {"bad": {"coarse": "voxl"}}}))
 
 
 def test_failing_task_is_recorded_not_raised(config_file):

@@ -24,6 +24,27 @@ def moved_bunny(tmp_path_factory):
     return folder, truth
 
 
+def test_run_with_a_coarse_stage_reports_both(moved_bunny):
+    folder, truth = moved_bunny
+    done = run_cli("run", BUNNY, str(folder / "moved.ply"), "--coarse", "icp(max_iterations=2)",
+                   "--registrar", "icp(max_iterations=100)", "--ground-truth", str(folder / "truth.txt"), "--json")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    coarse = data["coarse"]
+    assert coarse["stop_reason"] == "max-iterations" and coarse["rotation_error_deg"] > data["rotation_error_deg"]
+    assert data["rotation_error_deg"] < 1e-4 and data["timings"]["coarse_s"] > 0
+    total = sum(data["timings"][k] for k in ("sample_s", "index_build_s", "coarse_s", "register_s"))
+    assert data["timings"]["total_s"] == pytest.approx(total, rel=1e-6, abs=1e-6)
+    # the fine registrar started where the coarse stage ended
+    start = np.array(data["history"][0]["rotation_error_deg"])
+    assert start == pytest.approx(coarse["rotation_error_deg"], rel=1e-9)
+    table = run_cli("run", BUNNY, str(folder / "moved.ply"), "--coarse", "icp(max_iterations=2)",
+                    "--ground-truth", str(folder / "truth.txt"))
+    assert "coarse stage" in table.stdout and "sample / index / coarse / register / total" in table.stdout
+    bad = run_cli("run", BUNNY, str(folder / "moved.ply"), "--coarse", "voxl")
+    assert bad.returncode == 2 and "coarse: unknown registrar 'voxl'" in bad.stderr
+
+
 def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
     folder, truth = moved_bunny
     aligned = tmp_path / "aligned.ply"
@@ -33,7 +54,8 @@ def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
     data = json.loads(done.stdout)
     assert {"transform", "converged", "iterations", "stop_reason", "fitness", "inlier_rmse", "rotation_error_deg",
             "translation_error", "translation_error_rel", "timings", "history"} <= set(data)
-    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s", "warmup_s"}
+    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s", "warmup_s", "coarse_s"}
+    assert data["timings"]["coarse_s"] is None and data["coarse"] is None  # no coarse stage
     assert data["rotation_error_deg"] < 1e-4
     assert data["converged"] is True
     np.testing.assert_allclose(np.array(data["transform"]), truth.matrix, atol=1e-9)

@@ -353,7 +353,14 @@ class PipelineSpec:
     target_sampler: ComponentSpec | None = key(None, read=read_spec,
                                                converter=attrs.converters.optional(parse_spec))  # None: sampler's
     index: ComponentSpec = key(DEFAULT_INDEX, read=read_spec, converter=parse_spec)
+    coarse: ComponentSpec | None = key(None, read=read_spec,
+                                       converter=attrs.converters.optional(parse_spec))  # None: no coarse stage
     registrar: ComponentSpec = key(DEFAULT_REGISTRAR, read=read_spec, converter=parse_spec)
+
+
+#: A pipeline's parts: (component kind, PipelineSpec field), in the order a run uses them.
+PARTS = (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"), ("registrar", "coarse"),
+         ("registrar", "registrar"))
 
 
 def _read_pipelines(value: Any, where: str) -> tuple[PipelineSpec, ...]:
@@ -437,10 +444,7 @@ def check_components(config: BenchConfig, registry=None) -> None:
     parts = [("sampler", spec.base_sampler, f"problems[{i}].base_sampler")
              for i, spec in enumerate(config.problems) if getattr(spec, "base_sampler", None) is not None]
     parts += [(kind, getattr(pipeline, part), f"pipelines.{pipeline.name}.{part}")
-              for pipeline in config.pipelines
-              for kind, part in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
-                                 ("registrar", "registrar"))
-              if getattr(pipeline, part) is not None]
+              for pipeline in config.pipelines for kind, part in PARTS if getattr(pipeline, part) is not None]
     for kind, spec, where in parts:
         try:
             registry.create(kind, spec, where=where)

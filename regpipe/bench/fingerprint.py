@@ -22,7 +22,7 @@ from typing import Any
 
 import attrs
 
-from regpipe.bench.config import BenchConfig, PipelineSpec, ProblemSpec
+from regpipe.bench.config import PARTS, BenchConfig, PipelineSpec, ProblemSpec
 from regpipe.errors import RegpipeError
 from regpipe.spec import ComponentSpec, parse_spec
 
@@ -75,10 +75,13 @@ def resolved_spec(spec: ProblemSpec, registry) -> dict[str, Any]:
 
 def resolved_pipeline(pipeline: PipelineSpec, registry) -> dict[str, str | None]:
     # target_sampler None stays None: the pipeline then shares the sampler object, which is not
-    # quite the same as a second one from the same spec
-    return {key: None if getattr(pipeline, key) is None else resolved(kind, getattr(pipeline, key), registry)
-            for kind, key in (("sampler", "sampler"), ("sampler", "target_sampler"), ("index", "index"),
-                              ("registrar", "registrar"))}
+    # quite the same as a second one from the same spec.  No coarse stage adds no key, so pipelines
+    # without one keep the fingerprints they had before coarse stages existed.
+    parts = {key: None if getattr(pipeline, key) is None else resolved(kind, getattr(pipeline, key), registry)
+             for kind, key in PARTS}
+    if parts["coarse"] is None:
+        del parts["coarse"]
+    return parts
 
 
 def resolved(kind: str, spec: str | ComponentSpec, registry) -> str:

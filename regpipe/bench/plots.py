@@ -118,8 +118,8 @@ def stage_times(rows: list[dict], out: Path) -> Path | None:
     x = np.arange(len(rows))
     bottom = np.zeros(len(rows))
     for key, label in (("sample_s_median", "sample"), ("index_build_s_median", "index build"),
-                       ("register_s_median", "register")):
-        values = np.array([r[key] or 0.0 for r in rows])
+                       ("coarse_s_median", "coarse"), ("register_s_median", "register")):
+        values = np.array([r.get(key) or 0.0 for r in rows])
         ax.bar(x, values, bottom=bottom, label=label)
         bottom += values
     ax.set_xticks(x, [f"{r['problem']}\n{r['pipeline']}" for r in rows], rotation=60, ha="right", fontsize="small")

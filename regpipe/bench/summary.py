@@ -17,12 +17,14 @@ import numpy as np
 from regpipe.bench.environment import CORE_LIBRARIES
 from regpipe.bench.results import COUNTS
 from regpipe.files import atomic_write
-from regpipe.record import RunRecord, Timings, as_records
+from regpipe.record import CoarseStage, RunRecord, Timings, as_records
 
 #: Record fields summarised over a group's finished trials, and the percentiles of each (50: the median).
 STATISTICS = (("rotation_error_deg", (50, 90)), ("translation_error_rel", (50, 90)), ("iterations", (50,)),
               ("time_to_accuracy_s", (50,)))
-STAGES = ("sample_s", "index_build_s", "register_s", "total_s")  # Timings fields; their medians
+STAGES = ("sample_s", "index_build_s", "coarse_s", "register_s", "total_s")  # Timings fields; their medians
+#: The coarse stage's (CoarseStage fields), over the finished trials that had one.
+COARSE_STATISTICS = (("rotation_error_deg", (50,)),)
 
 
 def _column(field: str, q: int) -> str:
@@ -31,11 +33,13 @@ def _column(field: str, q: int) -> str:
 
 COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
-    *(_column(field, q) for field, qs in STATISTICS for q in qs), *(_column(stage, 50) for stage in STAGES),
-    "warmup_s_total",
+    *(_column(field, q) for field, qs in STATISTICS for q in qs),
+    *(_column(f"coarse_{field}", q) for field, qs in COARSE_STATISTICS for q in qs),
+    *(_column(stage, 50) for stage in STAGES), "warmup_s_total",
 ]
 assert {field for field, _ in STATISTICS} <= set(attrs.fields_dict(RunRecord)) and set(STAGES) <= set(
-    attrs.fields_dict(Timings)), "a summary column of a key that records do not have"
+    attrs.fields_dict(Timings)) and {field for field, _ in COARSE_STATISTICS} <= set(attrs.fields_dict(CoarseStage)), (
+    "a summary column of a key that records do not have")
 
 
 def _stat(values, q: float) -> float | None:
@@ -69,6 +73,9 @@ def summarise(records: Iterable[RunRecord | dict]) -> list[dict]:
         for field, qs in STATISTICS:
             for q in qs:
                 row[_column(field, q)] = _stat([getattr(r, field) for r in ok], q)
+        for field, qs in COARSE_STATISTICS:
+            for q in qs:
+                row[_column(f"coarse_{field}", q)] = _stat([getattr(r.coarse, field) for r in ok if r.coarse], q)
         for stage in STAGES:
             row[_column(stage, 50)] = _stat([getattr(r.timings, stage) for r in ok if r.timings], 50)
         # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
@@ -96,7 +103,7 @@ def _fmt(value, digits=3) -> str:
 
 
 def table(rows: list[dict]):
-    """Terminal table: medians (p90 in summary.csv), stage times as sample/index/register."""
+    """Terminal table: medians (p90 in summary.csv), stage times as sample/index/register (coarse+register)."""
     from rich.markup import escape
     from rich.table import Table
 
@@ -109,7 +116,9 @@ def table(rows: list[dict]):
             escape(r["problem"]), escape(r["pipeline"]), f"{r['success_rate']:.0%} of {r['trials']}",
             _fmt(r["rotation_error_deg_median"], 2), _fmt(r["translation_error_rel_median"], 2),
             _fmt(r["iterations_median"]), _fmt(r["time_to_accuracy_s_median"], 2), _fmt(r["total_s_median"], 2),
-            "/".join(_fmt(r[k], 2) for k in ("sample_s_median", "index_build_s_median", "register_s_median")),
+            "/".join(_fmt(r[k], 2) for k in ("sample_s_median", "index_build_s_median"))
+            + "/" + ("" if r.get("coarse_s_median") is None else f"{_fmt(r['coarse_s_median'], 2)}+")
+            + _fmt(r["register_s_median"], 2),
             f"{r['timeouts']}/{r['errors']}",
         )
     return t

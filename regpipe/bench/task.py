@@ -16,7 +16,7 @@ from typing import Any
 import attrs
 import numpy as np
 
-from regpipe.bench.config import BenchConfig, spec_from_dict, too_many_tasks
+from regpipe.bench.config import PARTS, BenchConfig, spec_from_dict, too_many_tasks
 from regpipe.bench.fingerprint import fingerprint as fingerprint_of
 from regpipe.bench.problems import make_problem
 from regpipe.errors import RegpipeError, SpecError
@@ -71,8 +71,7 @@ def payload(config: BenchConfig, task: Task, fingerprint: str | None = None) -> 
     return {
         "task": attrs.asdict(task),
         "problem_spec": attrs.asdict(config.problem_spec(task.problem)),
-        "pipeline": {k: None if getattr(spec, k) is None else str(getattr(spec, k))
-                     for k in ("sampler", "target_sampler", "index", "registrar")},
+        "pipeline": {part: None if getattr(spec, part) is None else str(getattr(spec, part)) for _, part in PARTS},
         "seed": task_seed(config.seed, task),
         "problem_seed": problem_seed(config.seed, task.problem, task.trial),
         "thresholds": [config.success_rotation_deg, config.success_translation_rel],
@@ -108,13 +107,8 @@ def run_task(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def _pipeline(data: dict[str, Any]) -> Pipeline:
-    spec = data["pipeline"]
-    return Pipeline(
-        parse_spec(spec["sampler"]),
-        None if spec["target_sampler"] is None else parse_spec(spec["target_sampler"]),
-        parse_spec(spec["index"]),
-        parse_spec(spec["registrar"]),
-    )
+    parts = {part: None if spec is None else parse_spec(spec) for part, spec in data["pipeline"].items()}
+    return Pipeline(**parts)
 
 
 def warm_up(data: dict[str, Any]) -> float:

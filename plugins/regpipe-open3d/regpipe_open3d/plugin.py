@@ -10,6 +10,7 @@ from __future__ import annotations
 from regpipe import Component, hookimpl
 
 from regpipe_open3d._library import o3d
+from regpipe_open3d.coarse import Open3DFGR, Open3DFPFHRansac
 from regpipe_open3d.indexes import Open3DKDTreeIndex
 from regpipe_open3d.registrars import Open3DGeneralizedICP, Open3DPointToPlaneICP, Open3DPointToPointICP
 from regpipe_open3d.samplers import Open3DFarthestSampler, Open3DRandomSampler, Open3DVoxelSampler
@@ -21,6 +22,8 @@ def regpipe_components():
         Component("registrar", "open3d-icp", Open3DPointToPointICP),
         Component("registrar", "open3d-icp-plane", Open3DPointToPlaneICP),
         Component("registrar", "open3d-gicp", Open3DGeneralizedICP),
+        Component("registrar", "open3d-fpfh-ransac", Open3DFPFHRansac),
+        Component("registrar", "open3d-fgr", Open3DFGR),
         Component("sampler", "open3d-voxel", Open3DVoxelSampler),
         Component("sampler", "open3d-random", Open3DRandomSampler),
         Component("sampler", "open3d-farthest", Open3DFarthestSampler),

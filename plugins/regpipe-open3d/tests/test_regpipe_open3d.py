@@ -8,6 +8,7 @@ import pytest
 import regpipe
 from regpipe import InputError, PointCloud, RigidTransform, SpecError
 from regpipe.testing import (
+    angle_to,
     moved_bunny_files,
     check_index,
     check_registrar,
@@ -25,10 +26,14 @@ PLUGIN = "open3d"  # the entry-point name
 DISTRIBUTION = "regpipe-open3d"
 COMPONENTS = {
     ("registrar", "open3d-icp"), ("registrar", "open3d-icp-plane"), ("registrar", "open3d-gicp"),
+    ("registrar", "open3d-fpfh-ransac"), ("registrar", "open3d-fgr"),
     ("sampler", "open3d-voxel"), ("sampler", "open3d-random"), ("sampler", "open3d-farthest"),
     ("index", "open3d-kdtree"),
 }
 REGISTRARS = ["open3d-icp", "open3d-icp-plane", "open3d-gicp"]
+COARSE = ["open3d-fpfh-ransac", "open3d-fgr"]  # global registration: `initial` ignored
+COARSE_DONE = {"open3d-fpfh-ransac": "ransac-done", "open3d-fgr": "fgr-done"}
+TURN = 120.0  # degrees: far beyond what a local method recovers
 
 
 # helpers ----------------------------------------------------------------------
@@ -53,6 +58,16 @@ def cli_results(moved_pair, tmp_path_factory):
         for name in REGISTRARS
     }
     commands["plugins"] = cli("plugins", "--json")
+    turned = tmp_path_factory.mktemp("turned")
+    moved_bunny_files(turned, angle_deg=TURN)
+    for name in COARSE:
+        commands[name] = cli("run", "dataset:stanford-bunny", str(turned / "target.npy"), "--registrar", name,
+                             "--ground-truth", str(turned / "truth.txt"), "--json", env=only_plugin(PLUGIN))
+    one_thread = {**only_plugin(PLUGIN), "OMP_NUM_THREADS": "1"}  # Open3D's RANSAC repeats exactly on one thread
+    for key, seed in (("seed-1", 1), ("seed-1-again", 1), ("seed-2", 2)):
+        commands[key] = cli("run", "dataset:stanford-bunny", str(turned / "target.npy"),
+                            "--sampler", "voxel(size=0.004)", "--registrar",
+                            f"open3d-fpfh-ransac(seed={seed}, max_iteration=2000)", "--json", env=one_thread)
     broken = tmp_path_factory.mktemp("broken")
     commands["open3d-broken"] = cli("plugins", "--json", env=shadowing(
         broken / "a", "open3d", 'ImportError("libGL.so.1: cannot open shared object file: No such file or directory")'))
@@ -88,6 +103,13 @@ def test_plugins_lists_every_component_ok_with_distribution_and_version(cli_resu
     assert {q["name"]: q["default"] for q in parameters} == {
         "max_correspondence_distance": None, "max_iterations": 30, "relative_rmse": 1e-6, "relative_fitness": 1e-6}
     assert all(q["doc"] for key in COMPONENTS for q in rows[key]["parameters"])  # every parameter documented
+    shared = {"voxel_size": None, "voxel_size_rel": 0.01, "normal_radius": None, "normal_max_nn": 30,
+              "feature_radius": None, "feature_max_nn": 100, "seed": 0, "max_correspondence_distance": None}
+    assert {q["name"]: q["default"] for q in rows[("registrar", "open3d-fpfh-ransac")]["parameters"]} == {
+        **shared, "mutual_filter": True, "ransac_n": 3, "edge_length": 0.9, "max_iteration": 100000,
+        "confidence": 0.999}
+    assert {q["name"]: q["default"] for q in rows[("registrar", "open3d-fgr")]["parameters"]} == {
+        **shared, "iteration_number": 64, "tuple_scale": 0.95, "maximum_tuple_count": 1000}
 
 
 @pytest.mark.parametrize("name", REGISTRARS)
@@ -100,6 +122,18 @@ def test_registrar_aligns_the_moved_bunny_through_the_cli(cli_results, name):
     assert report["fitness"] == 1.0  # every source point has its copy in the target
     assert report["iterations"] is None and report["stop_reason"] == "not-reported"
     assert "iteration count" in report["notes"]
+
+
+@pytest.mark.parametrize("name", COARSE)
+def test_coarse_registrar_aligns_the_bunny_turned_by_120_degrees_through_the_cli(cli_results, name):
+    done = cli_results[name]
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["rotation_error_deg"] < 3.0
+    assert report["translation_error_rel"] < 0.02
+    assert report["converged"] is True and report["stop_reason"] == COARSE_DONE[name]
+    assert report["iterations"] is None and report["history"] == []
+    assert "inlier correspondences" in report["notes"] and "after the" in report["notes"]
 
 
 def test_broken_open3d_leaves_everything_else_loaded(cli_results):
@@ -305,8 +339,85 @@ def test_negative_seed_is_refused():
         regpipe.create("sampler", "open3d-random(n=5, seed=-1)")
 
 
+# coarse (global) registration -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def turned_pair(bunny):
+    """Voxel-sampled bunny and its copy turned by 120 degrees."""
+    source = regpipe.create("sampler", "voxel(size=0.003)").sample(bunny, np.random.default_rng(0))
+    truth = rotated(TURN, 0.02, bunny.diagonal)
+    return source, source.transformed(truth), truth
+
+
+@pytest.mark.parametrize("name", COARSE)
+def test_coarse_registrars_recover_a_large_turn_whatever_the_initial_transform(name, turned_pair):
+    source, target, truth = turned_pair
+    registrar = regpipe.create("registrar", name)
+    assert registrar.uses_index is False
+    result = registrar.register(source, target, RigidTransform.identity(), None)
+    assert angle_to(truth, result) < 3.0 and result.converged and result.stop_reason == COARSE_DONE[name]
+    assert np.linalg.norm(result.transform.translation - truth.translation) < 0.02 * target.diagonal
+    assert 0.5 < result.fitness <= 1.0 and result.inlier_rmse > 0.0
+    again = registrar.register(source, target, rotated(-40.0, 0.1, target.diagonal), None)  # `initial` ignored
+    assert angle_to(truth, again) < 3.0
+
+
+def test_the_seed_makes_open3ds_ransac_repeat_on_one_thread(cli_results):
+    transforms = {}
+    for key in ("seed-1", "seed-1-again", "seed-2"):
+        assert cli_results[key].returncode == 0, cli_results[key].stderr
+        transforms[key] = json.loads(cli_results[key].stdout)["transform"]
+    assert transforms["seed-1"] == transforms["seed-1-again"]
+    assert transforms["seed-1"] != transforms["seed-2"]
+
+
+@pytest.mark.parametrize("name", COARSE)
+def test_coarse_lengths_default_to_multiples_of_the_voxel(name, turned_pair):
+    source, target, _ = turned_pair
+    voxel = 0.01 * target.diagonal
+    factor = {"open3d-fpfh-ransac": 1.5, "open3d-fgr": 0.5}[name]
+    default = regpipe.create("registrar", name).register(source, target, RigidTransform.identity(), None)
+    explicit = regpipe.create("registrar", f"{name}(voxel_size={voxel!r}, normal_radius={2 * voxel!r}, "
+                                           f"feature_radius={5 * voxel!r}, "
+                                           f"max_correspondence_distance={factor * voxel!r})").register(
+        source, target, RigidTransform.identity(), None)
+    assert default.notes.split(";")[0] == explicit.notes.split(";")[0]  # the same voxel grid
+    assert f"within {factor * voxel:.3g}" in default.notes and f"within {factor * voxel:.3g}" in explicit.notes
+    if name == "open3d-fgr":  # sequential and seeded: the same answer (RANSAC's threads draw in varying order)
+        np.testing.assert_array_equal(default.transform.matrix, explicit.transform.matrix)
+    assert (default.transform @ explicit.transform.inverse()).angle_deg < 1.0
+
+
+@pytest.mark.parametrize("name", COARSE)
+def test_coarse_registrars_fail_cleanly_on_too_few_points(name, bunny):
+    few = PointCloud(np.random.default_rng(0).random((5, 3)))
+    coarse_grid = regpipe.create("registrar", f"{name}(voxel_size=1.0)")  # the whole bunny in one voxel
+    for result in (regpipe.create("registrar", name).register(few, few, RigidTransform.identity(), None),
+                   coarse_grid.register(bunny, bunny, rotated(10.0, 0.0, 1.0), None)):
+        assert result.stop_reason == "too-few-points" and not result.converged
+        assert result.fitness == 0.0 and result.inlier_rmse == 0.0
+        np.testing.assert_array_equal(result.transform.matrix, np.eye(4))
+        assert "at least 6 each are needed" in result.notes
+    same = PointCloud(np.ones((40, 3)))
+    with pytest.raises(InputError, match="spans no space"):
+        regpipe.create("registrar", name).register(same, same, RigidTransform.identity(), None)
+
+
+def test_coarse_parameters_are_checked():
+    for spec, name in [("open3d-fpfh-ransac(voxel_size=0)", "voxel_size"),
+                       ("open3d-fgr(voxel_size_rel=1.5)", "voxel_size_rel"),
+                       ("open3d-fpfh-ransac(ransac_n=2)", "ransac_n"),
+                       ("open3d-fpfh-ransac(edge_length=1.0)", "edge_length"),
+                       ("open3d-fpfh-ransac(confidence=0)", "confidence"),
+                       ("open3d-fpfh-ransac(seed=-1)", "seed"),
+                       ("open3d-fgr(tuple_scale=1.2)", "tuple_scale"),
+                       ("open3d-fgr(normal_max_nn=2)", "normal_max_nn")]:
+        with pytest.raises(SpecError, match=name):
+            regpipe.create("registrar", spec)
+
+
 # the role contracts (regpipe.testing) ----------------------------------------------------------------------
-@pytest.mark.parametrize("spec", ["open3d-icp(max_iterations=100)", "open3d-icp-plane", "open3d-gicp"])
+@pytest.mark.parametrize("spec", ["open3d-icp(max_iterations=100)", "open3d-icp-plane", "open3d-gicp",
+                                  "open3d-fpfh-ransac", "open3d-fgr"])
 def test_registrars_keep_the_contract(spec):
     check_registrar(spec)
 

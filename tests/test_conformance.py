@@ -29,7 +29,7 @@ from regpipe.testing import (
 BUILTIN_SAMPLERS = ["identity", "random(ratio=0.5)", "random(n=100)", "voxel(size=0.004)", "lloyd(ratio=0.5)",
                     "surface(n=2000)"]
 BUILTIN_INDEXES = ["kdtree", "brute", "warm-kdtree", "delaunay"]
-BUILTIN_REGISTRARS = ["icp", "icp-plane", "gicp"]
+BUILTIN_REGISTRARS = ["icp", "icp-plane", "gicp", "fpfh-ransac", "fpfh-gnc"]
 
 
 # the built-ins pass every check -------------------------------------------------------------------------------

@@ -14,4 +14,5 @@ PLUGINS = {
     "builtin-surface": "regpipe.builtins.surface",
     "builtin-delaunay": "regpipe.builtins.delaunay",
     "builtin-warm-kdtree": "regpipe.builtins.warm_kdtree",
+    "builtin-coarse": "regpipe.builtins.coarse",
 }

@@ -60,6 +60,7 @@ from regpipe.kit import (
     positive,
     seed_value,
 )
+from regpipe.kit.alignment import FITTED, try_fit_from_moments
 from regpipe.kit.features import fpfh
 from regpipe.kit.normals import orient_towards, pca_normals
 from regpipe.protocols import BuiltIndex
@@ -156,14 +157,8 @@ def _kabsch3(a, b):
         for r in range(3):
             for c in range(3):
                 h[r, c] += (a[i, r] - ma[r]) * (b[i, c] - mb[c])
-    u, s, vt = np.linalg.svd(h)
-    if not (s[0] > 0.0) or s[1] <= 1e-10 * s[0]:
-        return np.eye(3), np.zeros(3), False
-    rotation = vt.T @ u.T
-    if np.linalg.det(rotation) < 0.0:
-        vt[2] = -vt[2]
-        rotation = vt.T @ u.T
-    return rotation, mb - rotation @ ma, True
+    rotation, translation, failure = try_fit_from_moments(ma, mb, h)
+    return rotation, translation, failure == FITTED
 
 
 @njit(cache=True)

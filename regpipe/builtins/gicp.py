@@ -16,24 +16,16 @@ from __future__ import annotations
 import attrs
 import numpy as np
 from numba import njit, prange
-from scipy.spatial import cKDTree
 
-from regpipe.builtins.icp_plane import _KERNEL_IDS, Kernel, Normals, PlaneMatches, _kernel_scale, _weight, target_normals
+from regpipe.builtins.icp_plane import Normals, PlaneMatches, SurfaceICP, target_normals
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
-from regpipe.kit import ICPLoop, Matches, Pairing, at_least_one, index_name, nearest, positive
-from regpipe.kit.alignment import solve_linearised
-from regpipe.kit.normals import pca_normals
-from regpipe.kit.robust import KERNELS
+from regpipe.kit import Matches, Pairing, index_name, nearest
+from regpipe.kit.robust import kernel_weight
 from regpipe.kit.validators import open_unit_interval
 from regpipe.protocols import BuiltIndex
-
-
-@attrs.frozen
-class GICPMatches(PlaneMatches):
-    constraints: np.ndarray = None  # the point-to-plane normal equations of the same pairs
 
 
 @attrs.frozen
@@ -77,7 +69,7 @@ def _gicp_system(moved, target, source_normals, source_valid, target_normals, ta
                 continue
             p0, p1, p2 = moved[i, 0] - centre[0], moved[i, 1] - centre[1], moved[i, 2] - centre[2]
             e0, e1, e2 = target[j, 0] - centre[0] - p0, target[j, 1] - centre[1] - p1, target[j, 2] - centre[2] - p2
-            w = _weight(kernel, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2), scale)
+            w = kernel_weight(kernel, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2), scale)
             if w <= 0.0:
                 continue
             # the source normal turned by the estimate
@@ -134,7 +126,7 @@ def _gicp_system(moved, target, source_normals, source_valid, target_normals, ta
 
 
 @attrs.frozen(kw_only=True)
-class GeneralizedICP(ICPLoop):
+class GeneralizedICP(SurfaceICP):
     """Generalized ICP (plane-to-plane): pairs weighed by their points' plane covariances, Gauss-Newton steps.
 
     Stops as ``icp`` does (regpipe.kit.ICPLoop), and with
@@ -145,22 +137,6 @@ class GeneralizedICP(ICPLoop):
         default=1e-3, validator=open_unit_interval,
         metadata={"doc": "a plane covariance's spread across the surface, relative to along it"},
     )
-    kernel: Kernel = attrs.field(
-        default="none", validator=attrs.validators.in_(KERNELS),
-        metadata={"doc": "robust kernel on the pair distance: " + ", ".join(KERNELS)},
-    )
-    kernel_scale: float | None = attrs.field(
-        default=None, validator=_kernel_scale,
-        metadata={"doc": "distance where the kernel starts to down-weight (target units; needed with a kernel)"},
-    )
-    normal_neighbours: int = attrs.field(
-        default=20, validator=at_least_one,
-        metadata={"doc": "neighbours for each normal (PCA), for clouds without normals of their own"},
-    )
-    normal_radius: float | None = attrs.field(
-        default=None, validator=positive,
-        metadata={"doc": "only neighbours this close count for a normal (None: the nearest, however far)"},
-    )
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> BothNormals:
         return BothNormals(own_normals(source, self.normal_neighbours, self.normal_radius),
@@ -170,32 +146,22 @@ class GeneralizedICP(ICPLoop):
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared
         _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
         centre = moved[0] if len(moved) else np.zeros(3)
-        scale = 1.0 if self.kernel_scale is None else float(self.kernel_scale)
         system, rhs, count, squared, constraints, bad = _gicp_system(
             moved, target, normals.source.vectors, normals.source.valid, normals.target.vectors,
             normals.target.valid, rows, np.ascontiguousarray(pairing.rotation), centre, self.epsilon,
-            _KERNEL_IDS[self.kernel], scale)
+            *self._kernel())
         if bad:
             raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
         rmse = float(np.sqrt(squared / count)) if count else 0.0
-        return GICPMatches(rows, int(count), rmse, system=system, rhs=rhs, centre=centre, constraints=constraints)
-
-    def update(self, matches: GICPMatches) -> tuple[np.ndarray, np.ndarray]:
-        return solve_linearised(matches.system, matches.rhs, matches.centre, matches.constraints)
+        return PlaneMatches(rows, int(count), rmse, system=system, rhs=rhs, centre=centre, constraints=constraints)
 
 
 def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None) -> Normals:
-    """A cloud's own normals, or PCA normals over a k-d tree of its points (the source has no index of its own)."""
-    if cloud.normals is not None:
-        return target_normals(cloud, None, neighbours)
-    k = min(neighbours, len(cloud))
-    tree = cKDTree(cloud.points)
-    _, rows = tree.query(cloud.points, k=[*range(1, k + 1)], distance_upper_bound=np.inf if radius is None else radius,
-                         workers=-1)
-    rows = np.asarray(rows, dtype=np.int64)
-    rows[rows == len(cloud)] = -1  # past the radius
-    vectors, valid = pca_normals(cloud.points, rows)
-    return Normals(vectors, valid)
+    """A cloud's own normals, or PCA normals over a kd-tree of its points (the source has no index of its own)."""
+    from regpipe.builtins.indexes import KDTreeIndex
+
+    return target_normals(cloud, None if cloud.normals is not None else KDTreeIndex().build(cloud.points),
+                          neighbours, radius)
 
 
 @hookimpl

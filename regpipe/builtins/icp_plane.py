@@ -26,30 +26,10 @@ from regpipe.hookspecs import hookimpl
 from regpipe.kit import ICPLoop, Matches, Pairing, at_least_one, index_name, nearest, positive
 from regpipe.kit.alignment import solve_linearised
 from regpipe.kit.normals import pca_normals
-from regpipe.kit.robust import KERNELS
+from regpipe.kit.robust import KERNEL_IDS, KERNELS, kernel_weight
 from regpipe.protocols import BuiltIndex
 
 Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
-_KERNEL_IDS = {name: i for i, name in enumerate(KERNELS)}
-
-
-@njit(cache=True, inline="always")
-def _weight(kernel: int, residual: float, scale: float) -> float:
-    """The IRLS weight of regpipe.kit.robust, for one residual (kernel numbered as in KERNELS)."""
-    if kernel == 0:
-        return 1.0
-    u = abs(residual) / scale
-    if kernel == 1:
-        return 1.0 if u <= 1.0 else 1.0 / u
-    if kernel == 2:
-        return 1.0 / (1.0 + u * u)
-    if kernel == 3:
-        v = 1.0 + u * u
-        return 1.0 / (v * v)
-    if u > 1.0:
-        return 0.0
-    v = 1.0 - u * u
-    return v * v
 
 
 @njit(parallel=True, cache=True)
@@ -82,7 +62,7 @@ def _plane_system(moved, target, normals, valid, rows, centre, kernel, scale):
             d0, d1, d2 = s0 - (target[j, 0] - cx), s1 - (target[j, 1] - cy), s2 - (target[j, 2] - cz)
             n0, n1, n2 = normals[j, 0], normals[j, 1], normals[j, 2]
             r = d0 * n0 + d1 * n1 + d2 * n2
-            w = _weight(kernel, r, scale)
+            w = kernel_weight(kernel, r, scale)
             if w <= 0.0:
                 continue
             jac[0], jac[1], jac[2] = s1 * n2 - s2 * n1, s2 * n0 - s0 * n2, s0 * n1 - s1 * n0
@@ -111,6 +91,7 @@ class PlaneMatches(Matches):
     system: np.ndarray = None  # 6 x 6
     rhs: np.ndarray = None  # 6
     centre: np.ndarray = None
+    constraints: np.ndarray | None = None  # what decides degeneracy, when not ``system`` itself (gicp)
 
 
 @attrs.frozen
@@ -129,17 +110,17 @@ def _kernel_scale(instance, attribute, value) -> None:
 
 
 @attrs.frozen(kw_only=True)
-class PointToPlaneICP(ICPLoop):
-    """Point-to-plane ICP: nearest-neighbour pairs, residuals along target normals, a Gauss-Newton step each iteration.
+class SurfaceICP(ICPLoop):
+    """What icp-plane and gicp share: a robust kernel, normals from neighbours, and a Gauss-Newton step.
 
-    Stops as ``icp`` does (regpipe.kit.ICPLoop), and with
-    ``degenerate-correspondences`` when the pairs leave a motion free (all on
-    one plane, a sphere or a cylinder).
+    Their ``match`` sums the 6 x 6 normal equations of the pairs in one pass (a ``PlaneMatches``);
+    ``update`` solves them.
     """
 
     kernel: Kernel = attrs.field(
         default="none", validator=attrs.validators.in_(KERNELS),
-        metadata={"doc": "robust kernel on the point-to-plane residual: " + ", ".join(KERNELS)},
+        metadata={"doc": "robust kernel on each pair's residual (icp-plane: along the normal; gicp: the pair "
+                         "distance): " + ", ".join(KERNELS)},
     )
     kernel_scale: float | None = attrs.field(
         default=None, validator=_kernel_scale,
@@ -147,12 +128,29 @@ class PointToPlaneICP(ICPLoop):
     )
     normal_neighbours: int = attrs.field(
         default=20, validator=at_least_one,
-        metadata={"doc": "neighbours for each target normal (PCA), when the target has no normals of its own"},
+        metadata={"doc": "neighbours for each normal (PCA), for clouds without normals of their own"},
     )
     normal_radius: float | None = attrs.field(
         default=None, validator=positive,
         metadata={"doc": "only neighbours this close count for a normal (None: the nearest, however far)"},
     )
+
+    def _kernel(self) -> tuple[int, float]:
+        """The kernel's number and scale, as the compiled passes take them."""
+        return KERNEL_IDS[self.kernel], 1.0 if self.kernel_scale is None else float(self.kernel_scale)
+
+    def update(self, matches: PlaneMatches) -> tuple[np.ndarray, np.ndarray]:
+        return solve_linearised(matches.system, matches.rhs, matches.centre, matches.constraints)
+
+
+@attrs.frozen(kw_only=True)
+class PointToPlaneICP(SurfaceICP):
+    """Point-to-plane ICP: nearest-neighbour pairs, residuals along target normals, a Gauss-Newton step each iteration.
+
+    Stops as ``icp`` does (regpipe.kit.ICPLoop), and with
+    ``degenerate-correspondences`` when the pairs leave a motion free (all on
+    one plane, a sphere or a cylinder).
+    """
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Normals:
         return target_normals(target, index, self.normal_neighbours, self.normal_radius)
@@ -161,17 +159,12 @@ class PointToPlaneICP(ICPLoop):
         moved, target, index, prepared = pairing.moved, pairing.target, pairing.index, pairing.prepared
         _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
         centre = moved[0] if len(moved) else np.zeros(3)
-        kernel = _KERNEL_IDS[self.kernel]
-        scale = 1.0 if self.kernel_scale is None else float(self.kernel_scale)
         system, rhs, count, squared, bad = _plane_system(
-            moved, target, prepared.vectors, prepared.valid, rows, centre, kernel, scale)
+            moved, target, prepared.vectors, prepared.valid, rows, centre, *self._kernel())
         if bad:
             raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
         rmse = float(np.sqrt(squared / count)) if count else 0.0
         return PlaneMatches(rows, int(count), rmse, system=system, rhs=rhs, centre=centre)
-
-    def update(self, matches: PlaneMatches) -> tuple[np.ndarray, np.ndarray]:
-        return solve_linearised(matches.system, matches.rhs, matches.centre)
 
 
 def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radius: float | None = None) -> Normals:

@@ -55,17 +55,32 @@ def fit_from_moments(
     Compiled: an ICP iteration calls it once, and numpy's per-call overhead on
     3 x 3 matrices would cost more than the arithmetic.
     """
+    rotation, translation, failure = try_fit_from_moments(source_mean, target_mean, covariance)
+    if failure == COINCIDENT:
+        raise DegenerateCorrespondences("all correspondences coincide")
+    if failure == COLLINEAR:
+        raise DegenerateCorrespondences("correspondences are collinear")
+    return rotation, translation
+
+
+#: What :func:`try_fit_from_moments` reports: a fit, or why there is none.
+FITTED, COINCIDENT, COLLINEAR = 0, 1, 2
+
+
+@njit(cache=True)
+def try_fit_from_moments(source_mean, target_mean, covariance):
+    """:func:`fit_from_moments` for compiled loops, which cannot catch exceptions: (R, t, FITTED / COINCIDENT /
+    COLLINEAR); R, t are the identity and zero unless FITTED."""
     u, s, vt = np.linalg.svd(covariance)
     if not (np.isfinite(s[0]) and s[0] > 0.0):
-        raise DegenerateCorrespondences("all correspondences coincide")
+        return np.eye(3), np.zeros(3), COINCIDENT
     if s[1] <= COLLINEAR_TOL * s[0]:
-        raise DegenerateCorrespondences("correspondences are collinear")
+        return np.eye(3), np.zeros(3), COLLINEAR
     rotation = vt.T @ u.T
     if np.linalg.det(rotation) < 0:  # the reflection: turn about the least determined axis instead
         vt[2] = -vt[2]
         rotation = vt.T @ u.T
-    translation = target_mean - rotation @ source_mean
-    return rotation, translation
+    return rotation, target_mean - rotation @ source_mean, FITTED
 
 
 #: Smallest eigenvalue of the point-to-plane normal equations, relative to the largest, below which the pairs do

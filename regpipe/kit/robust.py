@@ -18,8 +18,36 @@ kernel                    weight w(r)                      pairs far beyond k
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 KERNELS = ("none", "huber", "cauchy", "geman-mcclure", "tukey")
+#: Each kernel's number, as compiled kernels take it (:func:`kernel_weight`).
+KERNEL_IDS = {name: i for i, name in enumerate(KERNELS)}
+
+
+@njit(cache=True, inline="always")
+def kernel_weight(kernel: int, residual: float, scale: float) -> float:
+    """The IRLS weight of one residual under kernel number ``kernel`` (KERNEL_IDS): compiled, for per-pair loops."""
+    if kernel == 0:
+        return 1.0
+    u = abs(residual) / scale
+    if kernel == 1:
+        return 1.0 if u <= 1.0 else 1.0 / u
+    if kernel == 2:
+        return 1.0 / (1.0 + u * u)
+    if kernel == 3:
+        v = 1.0 + u * u
+        return 1.0 / (v * v)
+    if u > 1.0:
+        return 0.0
+    v = 1.0 - u * u
+    return v * v
+
+
+@njit(cache=True)
+def _weights(kernel, residuals, scale, out):
+    for i in range(residuals.shape[0]):
+        out[i] = kernel_weight(kernel, residuals[i], scale)
 
 
 def robust_weights(kernel: str, residuals: np.ndarray, scale: float) -> np.ndarray:
@@ -31,14 +59,7 @@ def robust_weights(kernel: str, residuals: np.ndarray, scale: float) -> np.ndarr
     r = np.abs(np.asarray(residuals, dtype=np.float64))
     if kernel == "none":
         return np.ones_like(r)
-    u = r / scale
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        if kernel == "huber":
-            weights = np.where(u <= 1.0, 1.0, 1.0 / u)
-        elif kernel == "cauchy":
-            weights = 1.0 / (1.0 + u * u)
-        elif kernel == "geman-mcclure":
-            weights = 1.0 / (1.0 + u * u) ** 2
-        else:  # tukey
-            weights = np.where(u <= 1.0, (1.0 - u * u) ** 2, 0.0)
-    return np.where(np.isfinite(r), weights, 0.0)
+    flat = np.ascontiguousarray(r).ravel()
+    weights = np.empty_like(flat)
+    _weights(KERNEL_IDS[kernel], flat, float(scale), weights)
+    return np.where(np.isfinite(r), weights.reshape(r.shape), 0.0)

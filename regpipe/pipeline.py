@@ -127,8 +127,10 @@ class Pipeline:
         sampled_source = _checked_sample(self.sampler, source, source_rng, "sampler")
         sampled_target = _checked_sample(self.target_sampler, target, target_rng, "target_sampler")
         t1 = time.perf_counter()
-        index = self.index.build(sampled_target.points) if self._uses_index() else None
-        t2 = time.perf_counter()
+        index, t2 = None, t1  # no stage searches with an index: none is built, and its time is 0
+        if self._uses_index():
+            index = self.index.build(sampled_target.points)
+            t2 = time.perf_counter()
         coarse, t_coarse = None, t2  # the stages' times add up to total_s exactly
         if self.coarse is not None:
             coarse = self.coarse.register(sampled_source, sampled_target, initial, _index_for(self.coarse, index))

@@ -56,3 +56,36 @@ def _truth_position(truth: RigidTransform, centre: np.ndarray) -> np.ndarray:
             f"+-{MAX_COORDINATE:g} where clouds lie; it cannot map this source onto a target (wrong file or units?)"
         )
     return expected
+
+
+#: Overlap counts a source point as seen when it lies within this many point spacings of the target.
+OVERLAP_SPACINGS = 3.0
+_OVERLAP_SAMPLE = 20_000  # points used for the spacing and the fraction: +-0.4% at worst, whatever the size
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """Median distance from a point to its nearest other point (over at most 20,000 evenly strided points)."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 2:
+        return 0.0
+    sample = points[:: max(1, len(points) // _OVERLAP_SAMPLE)]
+    distances, _ = cKDTree(points).query(sample, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def overlap(source: np.ndarray, target: np.ndarray, truth: RigidTransform, spacings: float = OVERLAP_SPACINGS) -> float:
+    """The fraction of ``source`` points that ``truth`` puts within ``spacings`` point spacings of ``target``.
+
+    How much of the source the target sees: 1 for a copy, about 0.3 for two range scans 90 degrees apart.
+    """
+    from scipy.spatial import cKDTree
+
+    source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    if len(source) == 0 or len(target) == 0:
+        return 0.0
+    sample = source[:: max(1, len(source) // _OVERLAP_SAMPLE)]
+    reach = spacings * point_spacing(target)
+    distances, _ = cKDTree(target).query(truth.apply(sample), distance_upper_bound=reach)
+    return float(np.isfinite(distances).mean()) if reach > 0 else float((distances == 0).mean())

@@ -237,6 +237,7 @@ class RunRecord:
     error: str | None = _value(STRING)
     success: bool | None = _value(BOOL, "task")
     initial_rotation_deg: float | None = _number()
+    overlap: float | None = _number()  # the fraction of the source its target sees (regpipe.metrics.overlap)
     rotation_error_deg: float | None = _number("ok")
     translation_error: float | None = _number()
     translation_error_rel: float | None = _number("ok")
@@ -261,10 +262,10 @@ class RunRecord:
 
     @classmethod
     def of(cls, report: RunReport, *, thresholds: tuple[float, float] | None = None,
-           initial_rotation_deg: float | None = None, **task: Any) -> RunRecord:
+           initial_rotation_deg: float | None = None, overlap: float | None = None, **task: Any) -> RunRecord:
         """The record of ``report``; for a bench task, ``task`` is its identity (problem, pipeline, trial, seed,
-        problem_seed, fingerprint) and ``thresholds`` (rotation_deg, translation_rel) decide ``success`` and
-        ``time_to_accuracy_s``."""
+        problem_seed, fingerprint), ``initial_rotation_deg`` and ``overlap`` its problem's, and ``thresholds``
+        (rotation_deg, translation_rel) decide ``success`` and ``time_to_accuracy_s``."""
         r, e = report.result, report.error
         errors = report.history_errors if report.history_errors is not None else (None,) * len(r.history)
         success = time_to_accuracy = None
@@ -278,7 +279,7 @@ class RunRecord:
             success = met(e)
             time_to_accuracy = next((state.elapsed_s for state, error in zip(r.history, errors) if met(error)), None)
         return cls(
-            **task, status="ok", success=success, initial_rotation_deg=initial_rotation_deg,
+            **task, status="ok", success=success, initial_rotation_deg=initial_rotation_deg, overlap=overlap,
             rotation_error_deg=None if e is None else e.rotation_deg,
             translation_error=None if e is None else e.translation,
             translation_error_rel=None if e is None else e.translation_rel,

@@ -16,7 +16,8 @@
     [[problems]]
     name = "bunny-scans"
     type = "scan-pairs"
-    pairs = [["bun045", "bun000"]]
+    pairs = [["bun045", "bun000"]]   # or "overlap>=0.3": every pair overlapping that much
+    initial_rotation_deg = [0, 180]  # turn the source about its centroid per trial (any problem type)
 
     [pipelines.raw]
     registrar = "icp(max_correspondence_distance=0.01)"
@@ -263,6 +264,7 @@ class Synthetic:
     density_gradient: float = key(0.0, _within(0, 1, open_high=True), read=read_float)
     # applied once to the dataset (seed 0), e.g. surface sampling of a mesh
     base_sampler: str | None = key(None, read=_read_sampler_text)
+    initial_rotation_deg: tuple[float, float] = key((0.0, 0.0), _ends(_ANGLE), read=read_range, converter=_pair)
 
     def specs(self) -> tuple[Synthetic, ...]:
         return (self,)
@@ -278,13 +280,32 @@ class ScanPair:
     init_rotation_deg: tuple[float, float] = attrs.field(converter=_pair)
     init_translation_rel: tuple[float, float] = attrs.field(converter=_pair)
     type: str = attrs.field(default="scan-pairs", validator=_Checked(_is("scan-pairs")))
+    initial_rotation_deg: tuple[float, float] = attrs.field(default=(0.0, 0.0), converter=_pair,
+                                                            validator=_Checked(_ends(_ANGLE)))
+
+
+OVERLAP_PAIRS = "overlap>="  # pairs = "overlap>=0.3": every pair of scans overlapping by at least that much
 
 
 def _read_pairs(value: Any, where: str) -> tuple[tuple[str, str], ...]:
-    from regpipe.datasets.bunny_scans import SCANS
+    """``[[source, target], ...]``, or ``"overlap>=X"``: the scan pairs whose overlap is at least X (X in [0, 1])."""
+    from regpipe.datasets.bunny_scans import SCANS, pairs_by_overlap
 
+    if isinstance(value, str):
+        text = value.replace(" ", "")
+        try:
+            minimum = float(text[len(OVERLAP_PAIRS):]) if text.startswith(OVERLAP_PAIRS) else math.nan
+        except ValueError:
+            minimum = math.nan
+        if not 0.0 <= minimum <= 1.0:
+            raise SpecError(f"{where}: expected [[source_scan, target_scan], ...] or \"overlap>=X\" with X in "
+                            f"[0, 1], got {value!r}")
+        pairs = tuple(pairs_by_overlap(minimum))
+        if not pairs:
+            raise SpecError(f"{where}: no pair of scans overlaps by at least {minimum:g}")
+        return pairs
     if not isinstance(value, list):
-        raise SpecError(f"{where}: expected list, got {value!r}")
+        raise SpecError(f"{where}: expected list or \"overlap>=X\", got {value!r}")
     for j, pair in enumerate(value):
         if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
             raise SpecError(f"{where}[{j}]: expected [source_scan, target_scan], got {pair!r}")
@@ -304,10 +325,12 @@ class ScanPairs:
     init_rotation_deg: tuple[float, float] = key((0.0, 0.0), _ends(_ANGLE), read=read_range, converter=_pair)
     init_translation_rel: tuple[float, float] = key((0.0, 0.0), _ends(_DIAGONALS), read=read_range,
                                                     converter=_pair)
+    initial_rotation_deg: tuple[float, float] = key((0.0, 0.0), _ends(_ANGLE), read=read_range, converter=_pair)
 
     def specs(self) -> tuple[ScanPair, ...]:
         return tuple(ScanPair(name=f"{self.name}/{source}-{target}", source=source, target=target,
-                              init_rotation_deg=self.init_rotation_deg, init_translation_rel=self.init_translation_rel)
+                              init_rotation_deg=self.init_rotation_deg, init_translation_rel=self.init_translation_rel,
+                              initial_rotation_deg=self.initial_rotation_deg)
                      for source, target in self.pairs)
 
 

@@ -68,6 +68,8 @@ def digest(data: Any) -> str:
 
 def resolved_spec(spec: ProblemSpec, registry) -> dict[str, Any]:
     data = attrs.asdict(spec)
+    if tuple(data.get("initial_rotation_deg", ())) == (0.0, 0.0):  # not turned: the fingerprint it had before the key
+        del data["initial_rotation_deg"]
     if data.get("base_sampler") is not None:
         data["base_sampler"] = resolved("sampler", data["base_sampler"], registry)
     return data

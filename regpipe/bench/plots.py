@@ -82,6 +82,23 @@ def convergence(records: list[RunRecord | dict], problem: str, out: Path, thresh
     return _save(fig, out / f"convergence_{slug(problem)}.png")
 
 
+def _success_rate_by(records: list[RunRecord], field: str, edges: np.ndarray, ax, fixed_edges: bool) -> None:
+    """One line per pipeline: its success rate over the records whose ``field`` falls in each bin."""
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    for pipeline in sorted({r.pipeline for r in records}):
+        mine = [r for r in records if r.pipeline == pipeline and getattr(r, field) is not None]
+        which = np.digitize([getattr(r, field) for r in mine], edges) - 1
+        if not fixed_edges:
+            which = np.clip(which, 0, len(centres) - 1)
+        rate = [np.mean([bool(r.success) for r, w in zip(mine, which) if w == b]) if (which == b).any() else np.nan
+                for b in range(len(centres))]
+        ax.plot(centres, rate, "o-", label=pipeline)
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+
+
 def success_by_angle(records: list[RunRecord | dict], out: Path, bins: int = 6) -> Path | None:
     """Success rate against the initial rotation angle, per pipeline, pooled over problems."""
     records = as_records(records)
@@ -92,20 +109,28 @@ def success_by_angle(records: list[RunRecord | dict], out: Path, bins: int = 6) 
     edges = np.linspace(min(angles), max(angles) + 1e-9, bins + 1)
     if edges[-1] - edges[0] < 1e-6:
         edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
-    centres = 0.5 * (edges[:-1] + edges[1:])
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for pipeline in sorted({r.pipeline for r in records}):
-        mine = [r for r in records if r.pipeline == pipeline and r.initial_rotation_deg is not None]
-        which = np.clip(np.digitize([r.initial_rotation_deg for r in mine], edges) - 1, 0, len(centres) - 1)
-        rate = [np.mean([bool(r.success) for r, w in zip(mine, which) if w == b]) if (which == b).any() else np.nan
-                for b in range(len(centres))]
-        ax.plot(centres, rate, "o-", label=pipeline)
-    ax.set_xlabel("initial rotation error [deg]")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.05, 1.05)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    _success_rate_by(records, "initial_rotation_deg", edges, ax, fixed_edges=False)
+    ax.set_xlabel("initial rotation error [deg] (bin centres)")
+    ax.set_title("Success rate against the rotation to undo, all problems pooled")
     return _save(fig, out / "success_by_angle.png")
+
+
+def success_by_overlap(records: list[RunRecord | dict], out: Path, width: float = 0.1) -> Path | None:
+    """Success rate against the overlap of source and target (bins ``width`` wide), per pipeline, pooled over
+    problems; None unless the records span more than one bin (a sweep of one overlap says nothing here)."""
+    records = [r for r in as_records(records) if r.overlap is not None]
+    edges = np.arange(0.0, 1.0 + width, width)
+    edges[-1] = 1.0 + 1e-9  # an overlap of 1 falls in the last bin
+    if len({int(np.digitize(r.overlap, edges)) for r in records}) < 2:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    _success_rate_by(records, "overlap", edges, ax, fixed_edges=True)
+    ax.set_xlabel(f"overlap: fraction of the source the target sees (bins {width:g} wide)")
+    ax.set_xlim(0, 1)
+    ax.set_title("Success rate against overlap, all problems pooled")
+    return _save(fig, out / "success_by_overlap.png")
 
 
 def stage_times(rows: list[dict], out: Path) -> Path | None:

@@ -8,7 +8,13 @@ a density gradient along a random direction, Gaussian noise and uniform
 outliers added to the target.
 
 ``scan-pairs``: two real Bunny scans in their own scanner frames, with the
-bun.conf pose between them; the start is the identity, optionally perturbed.
+bun.conf pose between them; the start is the identity, optionally perturbed
+(``init_rotation_deg``: the clouds stay, the start moves).
+
+Either type: ``initial_rotation_deg`` then turns the source itself about its
+centroid by a random rotation (random axis, angle drawn from the range), the
+truth following it: what a coarse stage, which ignores the start, has to undo.
+Each problem carries its overlap (regpipe.metrics.overlap) for the plots.
 """
 
 from __future__ import annotations
@@ -19,9 +25,10 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from regpipe import datasets
+from regpipe import datasets, metrics
 from regpipe.bench.config import ProblemSpec, ScanPair, Synthetic
 from regpipe.cloud import PointCloud
+from regpipe.datasets import bunny_scans
 from regpipe.io import read_cloud
 from regpipe.transform import RigidTransform
 
@@ -35,6 +42,7 @@ class Problem:
     truth: RigidTransform  # maps source points into the target frame
     initial: RigidTransform
     initial_rotation_deg: float  # angle of the motion the registrar has to undo
+    overlap: float  # the fraction of the source the target sees (regpipe.metrics.overlap)
 
 
 @functools.lru_cache(maxsize=8)
@@ -105,7 +113,9 @@ def make_synthetic(spec: Synthetic, rng: np.random.Generator) -> Problem:
         points = np.vstack([points, rng.uniform(low, high, size=(count, 3))])
     if points is not target.points:
         target = PointCloud(points)
-    return Problem(source, target, truth, RigidTransform.identity(), truth.angle_deg)
+    source, truth = _turn_source(source, truth, spec.initial_rotation_deg, rng)
+    return _problem(source, target, truth, RigidTransform.identity(), metrics.overlap(source.points, target.points,
+                                                                                      truth))
 
 
 def make_scan_pair(spec: ScanPair, rng: np.random.Generator) -> Problem:
@@ -116,7 +126,21 @@ def make_scan_pair(spec: ScanPair, rng: np.random.Generator) -> Problem:
     if spec.init_rotation_deg[1] > 0 or spec.init_translation_rel[1] > 0:
         initial = random_motion(rng, spec.init_rotation_deg, spec.init_translation_rel, target.diagonal,
                                 target.points.mean(axis=0))
-    return Problem(source, target, truth, initial, (initial @ truth.inverse()).angle_deg)
+    source, truth = _turn_source(source, truth, spec.initial_rotation_deg, rng)
+    return _problem(source, target, truth, initial, bunny_scans.pair_overlap(spec.source, spec.target))
+
+
+def _turn_source(source: PointCloud, truth: RigidTransform, angle_range, rng: np.random.Generator):
+    """The source turned about its centroid by a random rotation with an angle from ``angle_range``, and the truth
+    that then maps it onto the target.  No range (0, 0): both as they were, and no draw from ``rng``."""
+    if angle_range[1] <= 0:
+        return source, truth
+    turn = random_motion(rng, angle_range, (0.0, 0.0), 0.0, source.points.mean(axis=0))
+    return source.transformed(turn), truth @ turn.inverse()
+
+
+def _problem(source, target, truth: RigidTransform, initial: RigidTransform, overlap: float) -> Problem:
+    return Problem(source, target, truth, initial, (initial @ truth.inverse()).angle_deg, overlap)
 
 
 def make_problem(spec: ProblemSpec, rng: np.random.Generator) -> Problem:

@@ -37,7 +37,8 @@ def build_report(out: Path) -> list[dict]:
     rows = summarise(records)
     write_csv(rows, out / "summary.csv")
     images = [plots.convergence(records, problem, out, thresholds) for problem in sorted({r.problem for r in records})]
-    images += [p for p in (plots.success_by_angle(records, out), plots.stage_times(rows, out)) if p is not None]
+    images += [p for p in (plots.success_by_angle(records, out), plots.success_by_overlap(records, out),
+                                   plots.stage_times(rows, out)) if p is not None]
     runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
     page = _page(rows, images, config_text, len(records), _runs_section(runs))
     write_bytes_atomically(out / "report.html", page.encode("utf-8"))  # a failed write leaves the old page

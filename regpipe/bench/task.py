@@ -130,4 +130,5 @@ def _run(data: dict[str, Any]) -> RunRecord:
     report = _pipeline(data).run(problem.source, problem.target, initial=problem.initial, ground_truth=problem.truth,
                                  seed=data["seed"])
     return RunRecord.of(report, thresholds=tuple(data["thresholds"]),
-                        initial_rotation_deg=problem.initial_rotation_deg, **identity(data))
+                        initial_rotation_deg=problem.initial_rotation_deg, overlap=problem.overlap,
+                        **identity(data))

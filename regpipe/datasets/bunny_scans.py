@@ -8,6 +8,7 @@ The world frame is bun000's scanner frame, which bun_zipper.ply shares.
 from __future__ import annotations
 
 import functools
+import itertools
 from importlib import resources
 from pathlib import Path
 
@@ -58,3 +59,20 @@ def scan_pose(scan: str) -> RigidTransform:
 def relative_pose(source: str, target: str) -> RigidTransform:
     """Ground truth mapping points of scan ``source`` into the frame of scan ``target``."""
     return scan_pose(target).inverse() @ scan_pose(source)
+
+
+@functools.lru_cache(maxsize=None)
+def pair_overlap(source: str, target: str) -> float:
+    """How much of scan ``source`` scan ``target`` sees under bun.conf (regpipe.metrics.overlap)."""
+    from regpipe import datasets, metrics
+
+    return metrics.overlap(datasets.load(f"stanford-bunny-scans/{source}").points,
+                           datasets.load(f"stanford-bunny-scans/{target}").points, relative_pose(source, target))
+
+
+def pairs_by_overlap(minimum: float) -> list[tuple[str, str]]:
+    """The unordered scan pairs, in SCANS order (source first), whose overlap is at least ``minimum``.
+
+    23 of the 45 pairs overlap by at least 0.3.
+    """
+    return [(a, b) for a, b in itertools.combinations(SCANS, 2) if pair_overlap(a, b) >= minimum]

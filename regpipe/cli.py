@@ -19,6 +19,7 @@ from regpipe.cloud import PointCloud
 from regpipe.errors import RegpipeError, one_line
 from regpipe.io import read_cloud, write_cloud
 from regpipe.pipeline import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER, Pipeline, RunReport
+from regpipe.record import RunRecord
 from regpipe.registry import default_registry
 from regpipe.transform import RigidTransform
 from regpipe.warmup import warm_up
@@ -64,7 +65,25 @@ def _time_limit(text: str) -> float:
     return value
 
 
+def _threshold(text: str) -> float:
+    """argparse type: a success threshold, > 0 and finite like bench.success's keys."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+#: A start this far from the answer is beyond a local registrar: the hint names a coarse stage.
+FAR_START_DEG = 30.0
+
+
 def _parser() -> argparse.ArgumentParser:
+    from regpipe.bench.config import Success  # the thresholds of `run` are the bench's defaults, written once
+
+    success = Success()
     parser = _Parser(prog="regpipe", description="Compose and compare point-cloud registration pipelines.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -117,6 +136,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
     run.add_argument("--output", type=Path, help="write the aligned source cloud to this file (format by suffix, as --output of sample)")
     run.add_argument("--seed", type=_count(0), default=0)
+    run.add_argument("--success-rotation-deg", type=_threshold, default=success.rotation_deg, metavar="DEG",
+                     help="with ground truth: success needs a rotation error below this "
+                          f"(default: {success.rotation_deg:g}, as bench.success)")
+    run.add_argument("--success-translation-rel", type=_threshold, default=success.translation_rel, metavar="FRACTION",
+                     help="with ground truth: success needs a translation error below this fraction of the target's "
+                          f"diagonal (default: {success.translation_rel:g}, as bench.success)")
+    run.add_argument("--fail-on-miss", action="store_true",
+                     help="exit with status 1 when the estimate misses the thresholds (needs ground truth)")
     run.add_argument("--json", action="store_true")
     return parser
 
@@ -284,14 +311,26 @@ def cmd_run(args) -> int:
         names = _dataset_name(args.source), _dataset_name(args.target)
         if None not in names:
             truth = datasets.ground_truth(*names)
+    if truth is None and args.fail_on_miss:
+        raise UsageError("--fail-on-miss needs ground truth: --ground-truth FILE, or two datasets whose poses are "
+                         "known (dataset:stanford-bunny-scans/...)")
     report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
     if args.output:
         write_cloud(args.output, source.transformed(report.result.transform))
+    thresholds = (args.success_rotation_deg, args.success_translation_rel)
+    if truth is None:  # nothing to judge by: success stays null
+        record = RunRecord.of(report)
+    else:
+        start = RigidTransform.identity() if initial is None else initial
+        # the angle of start @ truth^-1, from the rotation blocks alone (as regpipe.metrics.pose_error)
+        initial_rotation = RigidTransform.from_rotation_translation(start.rotation @ truth.rotation.T).angle_deg
+        record = RunRecord.of(report, thresholds=thresholds, initial_rotation_deg=initial_rotation)
     if args.json:
-        print(json.dumps(report.to_dict()))
+        print(json.dumps(record.to_dict()))
     else:
         _print_run(report)
-    return 0
+        _print_verdict(record, thresholds, coarse=args.coarse is not None, init=args.init is not None)
+    return 1 if args.fail_on_miss and record.success is False else 0
 
 
 def cmd_bench(args) -> int:
@@ -369,6 +408,49 @@ def _print_run(report: RunReport) -> None:
     console.print(_table("regpipe run", ["", "value"], rows))
     if r.notes:
         console.print(r.notes)
+
+
+def _shown(value: float, limit: float) -> str:
+    """``value`` in 3 significant digits, or more where fewer would put it on ``limit`` or the other side of it."""
+    def side(x: float) -> int:
+        return (x > limit) - (x < limit)
+
+    for digits in (3, 6, 17):
+        text = f"{value:.{digits}g}"
+        if side(float(text)) == side(value):
+            break
+    return text
+
+
+def _print_verdict(record: RunRecord, thresholds: tuple[float, float], *, coarse: bool, init: bool) -> None:
+    """The line that says whether the estimate met the thresholds (nothing without ground truth), and a hint."""
+    from rich.markup import escape
+
+    if record.success is None:
+        return
+    rotation_limit, translation_limit = thresholds
+    rotation, relative, start = record.rotation_error_deg, record.translation_error_rel, record.initial_rotation_deg
+    started = f"started {start:.3g} deg off"
+    c = record.coarse
+    if c is not None and c.rotation_error_deg is not None:
+        coarse_off = "" if c.translation_error_rel is None else f" / {100 * c.translation_error_rel:.3g}%"
+        started += f", {c.rotation_error_deg:.3g} deg{coarse_off} after the coarse stage"
+    shown_rotation, percent = _shown(rotation, rotation_limit), f"{100 * translation_limit:g}%"
+    if relative is None:  # undefined: success was decided on an infinite relative error
+        translation = f"translation {record.translation_error:.3g} (the target diagonal is 0: no relative error)"
+    else:
+        translation = f"translation {_shown(100 * relative, 100 * translation_limit)}%"
+        translation += f" < {percent} of the diagonal" if record.success else f" of the diagonal (limit {percent})"
+    if record.success:
+        word, rotation_text = "[bold green]OK[/]", f"{shown_rotation} deg < {rotation_limit:g} deg ({started})"
+    else:
+        word, rotation_text = "[bold red]FAILED[/]", f"{shown_rotation} deg (limit {rotation_limit:g} deg, {started})"
+    console = _console()
+    console.print(f"{word}: " + escape(f"rotation error {rotation_text}, {translation}"), highlight=False)
+    if not record.success and not coarse and start > FAR_START_DEG:
+        better = "a better " if init else ""
+        console.print(escape(f"hint: the start is {start:.3g} deg off; a local registrar needs a start near the "
+                             f"answer: add a coarse stage (--coarse fpfh-gnc) or give {better}--init"), highlight=False)
 
 
 COMMANDS = {

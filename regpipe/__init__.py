@@ -12,7 +12,7 @@ from regpipe.cloud import PointCloud
 from regpipe.component import Component, Param
 from regpipe.errors import DatasetError, InputError, PluginError, RegpipeError, SpecError
 from regpipe.hookspecs import hookimpl
-from regpipe.io import read_cloud, write_cloud, write_ply
+from regpipe.io import read_cloud, write_cloud, write_las, write_pcd, write_ply
 from regpipe.pipeline import Pipeline, RunReport, Timings
 from regpipe.protocols import BuiltIndex, NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
@@ -35,5 +35,5 @@ __all__ = [
     "BuiltIndex", "Component", "ComponentSpec", "DatasetError", "InputError", "IterationRecord", "NeighborIndex", "Param",
     "PluginError", "PointCloud", "Pipeline", "Registrar", "RegistrationResult", "Registry", "RegpipeError",
     "RigidTransform", "RunReport", "Sampler", "SpecError", "Timings", "create", "datasets", "default_registry",
-    "hookimpl", "kit", "parse_spec", "read_cloud", "write_cloud", "write_ply",
+    "hookimpl", "kit", "parse_spec", "read_cloud", "write_cloud", "write_las", "write_pcd", "write_ply",
 ]

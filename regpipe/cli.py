@@ -100,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
     sample = sub.add_parser("sample", help="resample one cloud")
     sample.add_argument("input", help="cloud file or dataset:NAME")
     sample.add_argument("--sampler", required=True, help="sampler spec, e.g. 'voxel(size=0.002)'")
-    sample.add_argument("--output", required=True, type=Path, help="cloud file to write (.ply, .npy, .xyz/.txt/.csv/.pts text)")
+    sample.add_argument("--output", required=True, type=Path, help="cloud file to write (.ply, .pcd, .las/.laz, .npy, .xyz/.txt/.csv/.pts text)")
     sample.add_argument("--seed", type=_count(0), default=0)
     sample.add_argument("--json", action="store_true")
 

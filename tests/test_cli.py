@@ -144,7 +144,7 @@ def test_plugins_lists_builtins_ok():
         (["sample", BUNNY, "--sampler", "surface(n=1000000000)", "--output", "o.ply"],
          "'n' must lie in [1, 100,000,000], got 1000000000"),
         (["sample", BUNNY, "--sampler", "voxel(size=1e-300)", "--output", "o.ply"], "voxel size 1e-300 is too small"),
-        (["sample", BUNNY, "--sampler", "identity", "--output", "o.las"], "o.las: unknown cloud format '.las'"),
+        (["sample", BUNNY, "--sampler", "identity", "--output", "o.obj"], "o.obj: unknown cloud format '.obj'"),
         (["bench", QUICK, "--out", "q", "--scheduler", ""], "--scheduler needs --executor dask"),
         (["run", BUNNY, BUNNY, "--index", "kdtree(workers=0)"], "'workers' must be -1 (all cores) or 1..1024, got 0"),
         (["run", BUNNY, BUNNY, "--index", "delaunay(flat_tolerance=0.5)"], "'flat_tolerance' must be <= 0.001"),

@@ -475,7 +475,7 @@ def test_write_cloud_in_the_format_of_the_suffix_and_read_it_back(tmp_path, clou
 
 
 def test_write_cloud_refuses_an_unknown_suffix(tmp_path, cloud):
-    for name in ("out.las", "out"):
+    for name in ("out.obj", "out"):
         with pytest.raises(InputError, match="unknown cloud format"):
             write_cloud(tmp_path / name, cloud)
         assert not (tmp_path / name).exists()

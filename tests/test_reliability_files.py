@@ -30,7 +30,7 @@ from regpipe.kit.validators import MAX_SAMPLE_POINTS
 from regpipe.cli import main
 from regpipe.io import _CHUNK, MAX_LINE, read_cloud, write_cloud, write_ply
 
-CLOUD_SUFFIXES = [".ply", ".npy", ".xyz", ".txt", ".csv", ".pts"]
+CLOUD_SUFFIXES = [".ply", ".pcd", ".las", ".laz", ".npy", ".xyz", ".txt", ".csv", ".pts"]
 TEXT_SUFFIXES = [".xyz", ".txt", ".csv", ".pts"]
 FULL = os.strerror(errno.ENOSPC)  # "No space left on device"
 
@@ -86,7 +86,9 @@ def one_line(capsys) -> str:
 def test_cloud_writes_read_back_and_leave_no_temporary_file(tmp_path, cloud, suffix):
     path = tmp_path / f"cloud{suffix}"
     write_cloud(path, cloud)
-    np.testing.assert_array_equal(read_cloud(path).points, cloud.points)
+    # LAS stores integers times a scale: these random coordinates come back quantised to it (1e-6 here)
+    tolerance = 5e-7 if suffix in (".las", ".laz") else 0.0
+    np.testing.assert_allclose(read_cloud(path).points, cloud.points, rtol=0, atol=tolerance)
     assert [p.name for p in tmp_path.iterdir()] == [path.name]
     assert path.stat().st_mode & 0o777 == 0o644
 

@@ -117,7 +117,7 @@ def test_the_report_shows_the_environment_of_each_run(swept):
     _, out, _ = swept
     page = (out / "report.html").read_text()
     env = runs_of(out)[-1]["environment"]
-    assert "<h2>Runs</h2>" in page and page.count(f"<td>local / 1 x {os.cpu_count() or 1}</td>") == 2
+    assert '<h2 id="runs">Environment of each run</h2>' in page and page.count(f"<td>local / 1 x {os.cpu_count() or 1}</td>") == 2
     for value in (env["cpu"], env["python"], env["libraries"]["numpy"], env["libraries"]["numba"], "0.001"):
         assert value in page
     for plugin in env["plugins"]:
@@ -253,7 +253,7 @@ def test_malformed_runs_lines_are_skipped_with_a_note(tmp_path):
     assert len(runs.runs) == 1 and [note.split(":")[1] for note in runs.skipped] == ["1", "2", "3", "5"]
     build_report(tmp_path)
     page = (tmp_path / "report.html").read_text()
-    assert "<script>" not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
+    assert "<script>alert(1)</script>" not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
     assert "x&amp;y - (lib &lt;1&gt;)" in page and "runs.jsonl:2: expected an object, got [1, 2], skipped" in page
 
 

@@ -1,18 +1,39 @@
-"""Summary, plots and a self-contained HTML page, rebuilt from results.jsonl alone."""
+"""Summary, plots and a self-contained HTML page, rebuilt from results.jsonl (and the folder's config.toml, when it
+still parses, for the thresholds and the pictures of aligned clouds).
+
+The page answers "which pipeline, for what" on its first screen: per problem the best pipeline (highest success
+rate, then lowest median total time) and what it cost, then the error-against-time picture.  Below: the full table
+(sortable, human column names with units, the best rows marked), every figure with a caption saying what it shows,
+the environment of each run and the config.  No network: images are inline, the sorting script is a few lines.
+"""
 
 from __future__ import annotations
 
 import base64
 import html
+import math
 from pathlib import Path
 
+import attrs
+import numpy as np
+
 from regpipe.bench import plots, results
-from regpipe.bench.config import load_config
-from regpipe.bench.summary import COLUMNS, RUN_COLUMNS, run_rows, summarise, write_csv
+from regpipe.bench.config import BenchConfig, load_config
+from regpipe.bench.summary import RUN_COLUMNS, run_rows, summarise, write_csv
 from regpipe.errors import InputError
 from regpipe.files import write_bytes_atomically
+from regpipe.record import RunRecord
+from regpipe.transform import RigidTransform
 
 DEFAULT_THRESHOLDS = (1.0, 0.01)
+
+
+@attrs.frozen
+class Figure:
+    """One picture of the page and what it shows."""
+
+    path: Path
+    caption: str
 
 
 def build_report(out: Path) -> list[dict]:
@@ -25,7 +46,7 @@ def build_report(out: Path) -> list[dict]:
         raise InputError(f"{out}: no {results.RESULTS} here; run `regpipe bench CONFIG --out {out}` first")
     records = results.read(path)
     thresholds = DEFAULT_THRESHOLDS
-    config_text = ""
+    config_text, config = "", None
     if results.regular_file(out / "config.toml"):  # a FIFO there would hang the report
         # shown as it is; undecodable bytes must not cost the report (load_config below says what is wrong)
         config_text = (out / "config.toml").read_bytes().decode("utf-8", errors="replace")
@@ -33,24 +54,218 @@ def build_report(out: Path) -> list[dict]:
             config = load_config(out / "config.toml")
             thresholds = (config.success_rotation_deg, config.success_translation_rel)
         except Exception:  # a report from records alone must not depend on the config still parsing
-            pass
+            config = None
     rows = summarise(records)
     write_csv(rows, out / "summary.csv")
-    images = [plots.convergence(records, problem, out, thresholds) for problem in sorted({r.problem for r in records})]
-    images += [p for p in (plots.success_by_angle(records, out), plots.success_by_overlap(records, out),
-                                   plots.stage_times(rows, out)) if p is not None]
+    palette = plots.colours(r.pipeline for r in records)
+    best = best_pipelines(rows)
+    figures = _figures(records, rows, best, out, thresholds, palette, config)
     runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
-    page = _page(rows, images, config_text, len(records), _runs_section(runs))
+    page = _page(rows, records, best, figures, config_text, thresholds, palette, _runs_section(runs))
     write_bytes_atomically(out / "report.html", page.encode("utf-8"))  # a failed write leaves the old page
     return rows
 
 
-def _cell(value) -> str:
+def best_pipelines(rows: list[dict]) -> dict[str, dict]:
+    """Per problem, its best row: the highest success rate, then the lowest median total time.
+
+    Total time, not time to accuracy: only registrars that report per-iteration history have the latter, and a
+    ranking must compare every pipeline on the same measure (time to accuracy is shown beside it).
+    """
+    best: dict[str, dict] = {}
+    for row in rows:
+        current = best.get(row["problem"])
+        if current is None or _rank(row) < _rank(current):
+            best[row["problem"]] = row
+    return best
+
+
+def _rank(row: dict) -> tuple[float, float, str]:
+    total = row["total_s_median"]
+    return (-row["success_rate"], math.inf if total is None else total, row["pipeline"])
+
+
+# --------------------------------------------------------------------------- figures
+
+def _figures(records: list[RunRecord], rows, best, out: Path, thresholds, palette, config) -> list[Figure]:
+    figures = []
+    pareto = plots.pareto(rows, out, palette)
+    if pareto:
+        figures.append(Figure(pareto, "Median final rotation error against median total time per trial: a small "
+                                      "point per problem and pipeline, a large one per pipeline (the median over its "
+                                      "problems). Lower left is better; the dashed line joins the pipelines that no "
+                                      "other is both faster and more accurate than (the Pareto front)."))
+    for problem in sorted({r.problem for r in records}):
+        missing: dict[str, str] = {}
+        path = plots.convergence(records, problem, out, thresholds, palette, missing)
+        notes = "".join(f" No line for {pipeline}: {reason}." for pipeline, reason in sorted(missing.items()))
+        figures.append(Figure(path, f"{problem}: how the fine registrar's error falls, against registration time "
+                                    f"(left) and iteration (right); median over the trials, band between the "
+                                    f"quartiles; the dashed line is the success threshold.{notes}"))
+        picture = _aligned(records, problem, best.get(problem), out, palette, config)
+        if picture:
+            figures.append(picture)
+    for path, caption in (
+        (plots.success_by_angle(records, out, colours=palette),
+         "Success rate against the rotation the pipeline had to undo, all problems pooled, in six bins."),
+        (plots.success_by_overlap(records, out, colours=palette),
+         "Success rate against the overlap of source and target (the fraction of the source within 3 point "
+         "spacings of the target under ground truth), all problems pooled."),
+        (plots.stage_times(rows, out, colours=palette),
+         "Where the time goes: the median time of each stage per pipeline (over its problems' medians), on a log "
+         "axis so that millisecond stages such as index building show beside the registration itself."),
+    ):
+        if path:
+            figures.append(Figure(path, caption))
+    return figures
+
+
+def _aligned(records: list[RunRecord], problem: str, row: dict | None, out: Path, palette, config) -> Figure | None:
+    """The best pipeline's median trial (by final rotation error) of ``problem``: its clouds before and after."""
+    if row is None or config is None:
+        return None
+    trials = sorted((r for r in records if r.problem == problem and r.pipeline == row["pipeline"]
+                     and r.status == "ok" and r.transform is not None and r.rotation_error_deg is not None),
+                    key=lambda r: r.rotation_error_deg)
+    if not trials:
+        return None
+    trial = trials[(len(trials) - 1) // 2]
+    try:
+        made = _problem_of(config, trial)
+    except Exception:  # a dataset gone or a config changed since: the report goes on without the picture
+        return None
+    stages = [("start", made.initial)]
+    if trial.coarse is not None:
+        stages.append(("after the coarse stage", RigidTransform(np.array(trial.coarse.transform))))
+    stages.append(("after registration", RigidTransform(np.array(trial.transform))))
+    words = (f"{row['pipeline']}, trial {trial.trial} (the median of {len(trials)} by final error: "
+             f"{trial.rotation_error_deg:.3g} deg)")
+    path = plots.aligned_clouds(problem, made.source.points, made.target.points, stages, words, out,
+                                palette.get(row["pipeline"]))
+    return Figure(path, f"{problem}: the source (coloured) over the target (grey) for {words}, at the start, "
+                        + ("after the coarse stage " if trial.coarse is not None else "")
+                        + "and after registration; an orthographic view along the target's thinnest direction.")
+
+
+def _problem_of(config: BenchConfig, record: RunRecord):
+    from regpipe.bench.problems import make_problem
+
+    return make_problem(config.problem_spec(record.problem), np.random.default_rng(record.problem_seed))
+
+
+# --------------------------------------------------------------------------- the page
+
+def _number(value, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def _percent_of_diagonal(value) -> str:
+    return "-" if value is None else f"{100 * value:.3g}%"
+
+
+def _success(row: dict) -> str:
+    wins = round(row["success_rate"] * row["trials"])
+    return f"{100 * row['success_rate']:.0f}% ({wins}/{row['trials']})"
+
+
+#: The table: header (with unit), how a row's cell reads, the value it sorts by.
+COLUMNS = [
+    ("Problem", lambda r: r["problem"], lambda r: r["problem"]),
+    ("Pipeline", lambda r: r["pipeline"], lambda r: r["pipeline"]),
+    ("Success", _success, lambda r: r["success_rate"]),
+    ("Rotation error [deg] median", lambda r: _number(r["rotation_error_deg_median"]),
+     lambda r: r["rotation_error_deg_median"]),
+    ("Rotation error [deg] p90", lambda r: _number(r["rotation_error_deg_p90"]), lambda r: r["rotation_error_deg_p90"]),
+    ("Translation error [% of diagonal] median", lambda r: _percent_of_diagonal(r["translation_error_rel_median"]),
+     lambda r: r["translation_error_rel_median"]),
+    ("Translation error [% of diagonal] p90", lambda r: _percent_of_diagonal(r["translation_error_rel_p90"]),
+     lambda r: r["translation_error_rel_p90"]),
+    ("Total time [s] median", lambda r: _number(r["total_s_median"]), lambda r: r["total_s_median"]),
+    ("Time to accuracy [s] median", lambda r: _number(r["time_to_accuracy_s_median"]),
+     lambda r: r["time_to_accuracy_s_median"]),
+    ("Iterations median", lambda r: _number(r["iterations_median"]), lambda r: r["iterations_median"]),
+    ("Sample [s]", lambda r: _number(r["sample_s_median"]), lambda r: r["sample_s_median"]),
+    ("Index build [s]", lambda r: _number(r["index_build_s_median"]), lambda r: r["index_build_s_median"]),
+    ("Coarse [s]", lambda r: _number(r["coarse_s_median"]), lambda r: r["coarse_s_median"]),
+    ("Coarse rotation error [deg]", lambda r: _number(r["coarse_rotation_error_deg_median"]),
+     lambda r: r["coarse_rotation_error_deg_median"]),
+    ("Register [s]", lambda r: _number(r["register_s_median"]), lambda r: r["register_s_median"]),
+    ("Timeouts / errors", lambda r: f"{r['timeouts']} / {r['errors']}", lambda r: r["timeouts"] + r["errors"]),
+]
+
+
+def _sort_key(value) -> str:
     if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return html.escape(str(value))
+        return ""
+    return repr(float(value)) if isinstance(value, (int, float)) else str(value)
+
+
+def _table(rows: list[dict], best: dict[str, dict]) -> str:
+    head = "".join(f"<th>{html.escape(name)}</th>" for name, _, _ in COLUMNS)
+    body = []
+    for row in rows:
+        marked = best.get(row["problem"]) is row
+        cells = "".join(
+            f'<td data-sort="{html.escape(_sort_key(key(row)))}">'
+            f"{html.escape(show(row))}{' &#9733;' if marked and name == 'Pipeline' else ''}</td>"
+            for name, show, key in COLUMNS)
+        body.append(f'<tr class="best">{cells}</tr>' if marked else f"<tr>{cells}</tr>")
+    return f'<table class="sortable" id="summary"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def _winners(rows: list[dict], best: dict[str, dict], palette) -> str:
+    lines = []
+    for problem, row in sorted(best.items()):
+        others = sorted((r for r in rows if r["problem"] == problem and r is not row), key=_rank)
+        runner = (f"{html.escape(others[0]['pipeline'])}: {_success(others[0])}, "
+                  f"{_number(others[0]['total_s_median'])} s" if others else "-")
+        lines.append(
+            f"<tr><td>{html.escape(problem)}</td><td>{_swatch(palette, row['pipeline'])}"
+            f"<b>{html.escape(row['pipeline'])}</b></td><td>{_success(row)}</td>"
+            f"<td>{_number(row['rotation_error_deg_median'])}</td>"
+            f"<td>{_percent_of_diagonal(row['translation_error_rel_median'])}</td>"
+            f"<td>{_number(row['total_s_median'])}</td><td>{runner}</td></tr>")
+    head = ("<tr><th>Problem</th><th>Best pipeline</th><th>Success</th><th>Rotation error [deg] median</th>"
+            "<th>Translation error [% of diagonal] median</th><th>Total time [s] median</th>"
+            "<th>Runner-up (success, time)</th></tr>")
+    return f'<table class="sortable" id="winners"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
+
+
+def _overall(records: list[RunRecord], best: dict[str, dict], palette) -> str:
+    """One row per pipeline over all its trials: success, median error and time, and the problems it won."""
+    lines = []
+    by_pipeline: dict[str, list[RunRecord]] = {}
+    for record in records:
+        by_pipeline.setdefault(record.pipeline, []).append(record)
+    won = [row["pipeline"] for row in best.values()]
+
+    def median(values) -> float | None:
+        values = [v for v in values if v is not None]
+        return float(np.median(values)) if values else None
+
+    summary = []
+    for pipeline, trials in by_pipeline.items():
+        ok = [t for t in trials if t.status == "ok"]
+        wins = sum(bool(t.success) for t in trials)
+        summary.append((pipeline, wins, len(trials), median(t.rotation_error_deg for t in ok),
+                        median(t.timings.total_s for t in ok if t.timings)))
+    summary.sort(key=lambda item: (-item[1] / item[2], math.inf if item[4] is None else item[4], item[0]))
+    for pipeline, wins, count, error, total in summary:
+        lines.append(
+            f"<tr><td>{_swatch(palette, pipeline)}<b>{html.escape(pipeline)}</b></td>"
+            f"<td>{100 * wins / count:.1f}% ({wins}/{count})</td><td>{_number(error)}</td><td>{_number(total)}</td>"
+            f"<td>{won.count(pipeline)} of {len(best)}</td></tr>")
+    head = ("<tr><th>Pipeline</th><th>Success, all trials</th><th>Rotation error [deg] median</th>"
+            "<th>Total time [s] median</th><th>Problems won</th></tr>")
+    return f'<table class="sortable" id="overall"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
+
+
+def _swatch(palette, pipeline: str) -> str:
+    colour = palette.get(pipeline)
+    if colour is None:
+        return ""
+    hex_colour = "#" + "".join(f"{round(255 * c):02x}" for c in colour[:3])
+    return f'<span class="swatch" style="background:{hex_colour}"></span>'
 
 
 def _runs_section(runs: results.Runs) -> str:
@@ -64,34 +279,83 @@ def _runs_section(runs: results.Runs) -> str:
     )
     notes = "".join(f"<li>{html.escape(note)}, skipped</li>" for note in runs.skipped)
     notes = f"<p>Lines of {results.RUNS} that are not runs:</p><ul>{notes}</ul>" if notes else ""
-    return f'<h2>Runs</h2><table class="runs"><tr>{head}</tr>{body}</table>{notes}'
+    return (f'<h2 id="runs">Environment of each run</h2><table class="runs"><tr>{head}</tr>{body}</table>{notes}')
 
 
-def _page(rows: list[dict], images: list[Path], config_text: str, count: int, runs: str = "") -> str:
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in COLUMNS)
-    body = "".join("<tr>" + "".join(f"<td>{_cell(r[c])}</td>" for c in COLUMNS) + "</tr>" for r in rows)
-    figures = "".join(
-        f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,'
-        f'{base64.b64encode(p.read_bytes()).decode("ascii")}"><figcaption>{html.escape(p.stem)}</figcaption></figure>'
-        for p in images
-    )
-    config = f"<h2>Configuration</h2><pre>{html.escape(config_text)}</pre>" if config_text else ""
+def _figure(figure: Figure) -> str:
+    data = base64.b64encode(figure.path.read_bytes()).decode("ascii")
+    return (f'<figure><img alt="{html.escape(figure.path.stem)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")
+
+
+# Click a header to sort by it (again: the other way); numbers compare as numbers, a blank cell sorts last.
+_SORT_SCRIPT = """
+document.querySelectorAll("table.sortable").forEach(function (table) {
+  table.querySelectorAll("thead th").forEach(function (th, column) {
+    th.addEventListener("click", function () {
+      var body = table.tBodies[0], rows = Array.from(body.rows);
+      var up = th.dataset.order !== "up";
+      table.querySelectorAll("thead th").forEach(function (other) { delete other.dataset.order; });
+      th.dataset.order = up ? "up" : "down";
+      function key(row) {
+        var cell = row.cells[column], text = cell.dataset.sort !== undefined ? cell.dataset.sort : cell.textContent;
+        var number = parseFloat(text);
+        return text === "" ? null : (isNaN(number) || !/^[-+0-9.einf]+$/i.test(text) ? text : number);
+      }
+      rows.sort(function (a, b) {
+        var x = key(a), y = key(b);
+        if (x === null || y === null) { return x === y ? 0 : (x === null ? 1 : -1); }
+        var order = (typeof x === typeof y) ? (x < y ? -1 : x > y ? 1 : 0) : String(x).localeCompare(String(y));
+        return up ? order : -order;
+      });
+      rows.forEach(function (row) { body.appendChild(row); });
+    });
+  });
+});
+"""
+
+
+def _page(rows: list[dict], records: list[RunRecord], best: dict[str, dict], figures: list[Figure],
+          config_text: str, thresholds, palette, runs: str = "") -> str:
+    count = len(records)
+    problems = len({r["problem"] for r in rows})
+    pipelines = len({r["pipeline"] for r in rows})
+    first, rest = (figures[:1], figures[1:]) if figures and figures[0].path.stem == "pareto" else ([], figures)
+    config = f'<h2 id="config">Configuration</h2><pre>{html.escape(config_text)}</pre>' if config_text else ""
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>regpipe bench report</title>
 <style>
-body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
-table {{ border-collapse: collapse; font-size: 0.85em; }}
+body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; max-width: 110em; }}
+table {{ border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0 1.5em; }}
 th, td {{ border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: right; }}
+td {{ white-space: nowrap; }} table.runs td {{ white-space: normal; }}
 th {{ background: #f0f0f0; }} td:nth-child(-n+2) {{ text-align: left; }}
+table.sortable th {{ cursor: pointer; }} th[data-order=up]::after {{ content: " \\25B2"; }}
+th[data-order=down]::after {{ content: " \\25BC"; }}
+tr.best td {{ background: #eef7ee; }}
+.swatch {{ display: inline-block; width: 0.8em; height: 0.8em; margin-right: 0.4em; border-radius: 2px; }}
 table.runs td {{ text-align: left; vertical-align: top; }}
-img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} pre {{ background: #f7f7f7; padding: 1em; }}
+img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} figcaption {{ color: #444; max-width: 60em; }}
+pre {{ background: #f7f7f7; padding: 1em; }}
 </style></head><body>
 <h1>regpipe bench report</h1>
-<p>{count} finished tasks. Medians over trials unless marked p90; errors of the final transform against ground truth;
-time to accuracy is the registration time at which an iteration first met the success thresholds.</p>
-<h2>Summary</h2><table><tr>{head}</tr>{body}</table>
-<h2>Figures</h2>{figures}
+<p>{count} tasks: {problems} problems x {pipelines} pipelines. A trial succeeds when its final rotation error is under
+{thresholds[0]:g} deg and its translation error under {100 * thresholds[1]:g}% of the target's diagonal (errors of
+the final estimate against ground truth). Best pipeline per problem: the highest success rate, then the lowest
+median total time.</p>
+<h2 id="pipelines">Pipelines over all problems</h2>
+{_overall(records, best, palette)}
+{"".join(_figure(f) for f in first)}
+<h2 id="best">Best pipeline per problem</h2>
+{_winners(rows, best, palette)}
+<h2 id="summary-table">All pipelines</h2>
+<p>Medians and 90th percentiles over the finished trials; &#9733; marks each problem's best. Time to accuracy: the
+registration time at which an iteration first met both thresholds (registrars that report per-iteration history).
+Click a column to sort.</p>
+{_table(rows, best)}
+<h2 id="figures">Figures</h2>{"".join(_figure(f) for f in rest)}
 {runs}
 {config}
+<script>{_SORT_SCRIPT}</script>
 </body></html>
 """

@@ -7,7 +7,7 @@ both ways (the fraction of each scan's points within 2 mm of the other under
 the bun.conf ground truth; 23 of the 45 pairs), the source (the scan listed
 first) turned by a uniformly random rotation about its centroid and shifted by
 10% of the diagonal, seeded per pair.  Each coarse method starts from the
-identity; ``icp-plane(max_correspondence_distance=0.01)`` then refines its
+identity; ``icp-plane(max_correspondence_distance=0.003)`` then refines its
 estimate.  Success: the refined estimate within 5 degrees and 2% of the
 target's diagonal.  Coarse times are end to end (voxel downsampling, normals,
 FPFH, matching, the estimate): ``register`` for regpipe, Open3D's
@@ -38,7 +38,7 @@ from regpipe.datasets.bunny_scans import SCANS
 OVERLAP_DISTANCE = 0.002
 MIN_OVERLAP = 0.3
 METHODS = ["fpfh-ransac", "fpfh-gnc"]
-FINE = "icp-plane(max_correspondence_distance=0.01)"
+FINE = "icp-plane(max_correspondence_distance=0.003)"  # 1.5 voxels: 1 cm drifts off bun.conf on real scans
 
 
 def load_open3d():

@@ -38,6 +38,18 @@ def _save(fig, path: Path, dpi: int = 100) -> Path:
     return path
 
 
+def _plain_log(axis) -> None:
+    """Log-axis labels as plain numbers (0.1, 0.2, 0.5, 1): decades and their 2s and 5s, never every minor tick."""
+    from matplotlib.ticker import FuncFormatter
+
+    def minor(value, _) -> str:
+        leading = f"{value:.0e}"[0]
+        return f"{value:g}" if leading in "25" else ""
+
+    axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+    axis.set_minor_formatter(FuncFormatter(minor))
+
+
 def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "problem"
 
@@ -119,8 +131,7 @@ def convergence(records: list[RunRecord | dict], problem: str, out: Path, thresh
             ax.grid(True, which="both", alpha=0.3)
     if axes[0, 1].get_legend_handles_labels()[0]:  # no finished trial, no line: a legend would only warn
         axes[0, 1].legend(fontsize="small")
-    fig.suptitle(f"{problem}: error of the fine registrar per iteration, median over trials "
-                 "(band: quartiles; dot: time to accuracy; dashed: success threshold)")
+    fig.suptitle(f"{problem}: the fine registrar's error, median over trials")
     return _save(fig, out / f"convergence_{slug(problem)}.png")
 
 
@@ -204,6 +215,7 @@ def stage_times(rows: list[dict], out: Path, colours: Colours | None = None) -> 
         y = np.arange(len(pipelines)) + (s - (len(STAGES) - 1) / 2) * height
         ax.barh(y[shown], values[shown], height=height, color=stage_colours(s), label=label)
     ax.set_xscale("log")
+    _plain_log(ax.xaxis)
     ax.set_yticks(np.arange(len(pipelines)), pipelines)
     ax.invert_yaxis()
     ax.set_xlabel("median time [s] (log scale)")
@@ -237,6 +249,8 @@ def pareto(rows: list[dict], out: Path, colours: Colours | None = None) -> Path 
         ax.plot(*zip(*front), color="black", linewidth=0.8, linestyle="--", zorder=2)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    _plain_log(ax.xaxis)
+    _plain_log(ax.yaxis)
     ax.set_xlabel("median total time per trial [s] (log)")
     ax.set_ylabel("median final rotation error [deg] (log)")
     ax.grid(True, which="both", alpha=0.3)

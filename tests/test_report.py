@@ -171,3 +171,11 @@ def test_the_report_works_in_headless_chromium(report, tmp_path):
             browser.close()
     assert problems == []
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_the_pareto_front_treats_errors_within_one_percent_as_equal():
+    points = [(0.6, 0.0648748), (0.29, 0.0648749), (0.27, 0.99), (0.117, 1.9), (0.41, 0.073), (0.1, 3.0)]
+    front = [p for p in points if plots._on_front(p, points)]
+    # the slower of two equally accurate pipelines is dominated; so is one slower and less accurate
+    assert front == [(0.29, 0.0648749), (0.27, 0.99), (0.117, 1.9), (0.1, 3.0)]
+    assert plots._on_front((1.0, 1.0), [(1.0, 1.0)])  # itself does not dominate it

@@ -39,12 +39,14 @@ def _save(fig, path: Path, dpi: int = 100) -> Path:
 
 
 def _plain_log(axis) -> None:
-    """Log-axis labels as plain numbers (0.1, 0.2, 0.5, 1): decades and their 2s and 5s, never every minor tick."""
+    """Log-axis labels as plain numbers (0.1, 1, 10); on an axis spanning under two decades the 2s and 5s too."""
     from matplotlib.ticker import FuncFormatter
 
     def minor(value, _) -> str:
-        leading = f"{value:.0e}"[0]
-        return f"{value:g}" if leading in "25" else ""
+        low, high = sorted(axis.get_view_interval())
+        if low <= 0 or high / low > 100:
+            return ""
+        return f"{value:g}" if f"{value:.0e}"[0] in "25" else ""
 
     axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
     axis.set_minor_formatter(FuncFormatter(minor))
@@ -234,7 +236,7 @@ def pareto(rows: list[dict], out: Path, colours: Colours | None = None) -> Path 
     plt = _pyplot()
     palette = _palette((r["pipeline"] for r in rows), colours)
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
-    floor = 1e-12
+    floor = 1e-6  # exact copies register to 1e-14 deg: drawn here, so the axis keeps its resolution where it matters
     pooled = {}
     for pipeline in sorted({r["pipeline"] for r in rows}):
         mine = [r for r in rows if r["pipeline"] == pipeline]
@@ -252,17 +254,23 @@ def pareto(rows: list[dict], out: Path, colours: Colours | None = None) -> Path 
     _plain_log(ax.xaxis)
     _plain_log(ax.yaxis)
     ax.set_xlabel("median total time per trial [s] (log)")
-    ax.set_ylabel("median final rotation error [deg] (log)")
+    ax.set_ylabel(f"median final rotation error [deg] (log; below {floor:g} drawn at it)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title("Error against time; lower left is better")
     return _save(fig, out / "pareto.png")
 
 
-def _on_front(point: tuple[float, float], others: list[tuple[float, float]]) -> bool:
-    """No other point is at least as good on both and better on one."""
+def _on_front(point: tuple[float, float], others: list[tuple[float, float]], tie: float = 0.01) -> bool:
+    """No other point is at least as good on both and better on one; errors within ``tie`` (relative) of each other
+    count as equal (two pipelines ending on the same optimum differ by 1e-8 degrees, which says nothing)."""
     time, error = point
-    return not any(t <= time and e <= error and (t < time or e < error) for t, e in others)
+
+    def beats(t: float, e: float) -> bool:
+        same_error = abs(e - error) <= tie * max(e, error)
+        return t <= time and (e <= error or same_error) and (t < time or (e < error and not same_error))
+
+    return not any(beats(t, e) for t, e in others)
 
 
 def aligned_clouds(problem: str, source: np.ndarray, target: np.ndarray, stages, caption: str, out: Path,

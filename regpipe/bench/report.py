@@ -1,8 +1,9 @@
 """Summary, plots and a self-contained HTML page, rebuilt from results.jsonl (and the folder's config.toml, when it
 still parses, for the thresholds and the pictures of aligned clouds).
 
-The page answers "which pipeline, for what" on its first screen: per problem the best pipeline (highest success
-rate, then lowest median total time) and what it cost, then the error-against-time picture.  Below: the full table
+The page answers "which pipeline, for what" on its first screen: each pipeline over all problems, per problem the
+best pipeline (highest success rate, then lowest median time to success) and what it cost, then the
+error-against-time picture.  Below: the full table
 (sortable, human column names with units, the best rows marked), every figure with a caption saying what it shows,
 the environment of each run and the config.  No network: images are inline, the sorting script is a few lines.
 """
@@ -19,7 +20,7 @@ import numpy as np
 
 from regpipe.bench import plots, results
 from regpipe.bench.config import BenchConfig, load_config
-from regpipe.bench.summary import RUN_COLUMNS, run_rows, summarise, write_csv
+from regpipe.bench.summary import RUN_COLUMNS, run_rows, summarise, time_to_success, write_csv
 from regpipe.errors import InputError
 from regpipe.files import write_bytes_atomically
 from regpipe.record import RunRecord
@@ -67,11 +68,9 @@ def build_report(out: Path) -> list[dict]:
 
 
 def best_pipelines(rows: list[dict]) -> dict[str, dict]:
-    """Per problem, its best row: the highest success rate, then the lowest median total time.
-
-    Total time, not time to accuracy: only registrars that report per-iteration history have the latter, and a
-    ranking must compare every pipeline on the same measure (time to accuracy is shown beside it).
-    """
+    """Per problem, its best row: the highest success rate, then the lowest median time to success
+    (summary.time_to_success: the stages before the fine registrar plus its time to accuracy; the total time of a
+    registrar that reports no per-iteration history), then the lowest median total time."""
     best: dict[str, dict] = {}
     for row in rows:
         current = best.get(row["problem"])
@@ -80,9 +79,11 @@ def best_pipelines(rows: list[dict]) -> dict[str, dict]:
     return best
 
 
-def _rank(row: dict) -> tuple[float, float, str]:
-    total = row["total_s_median"]
-    return (-row["success_rate"], math.inf if total is None else total, row["pipeline"])
+def _rank(row: dict) -> tuple[float, float, float, str]:
+    def time(key: str) -> float:
+        return math.inf if row[key] is None else row[key]
+
+    return (-row["success_rate"], time("time_to_success_s_median"), time("total_s_median"), row["pipeline"])
 
 
 # --------------------------------------------------------------------------- figures
@@ -181,6 +182,8 @@ COLUMNS = [
     ("Translation error [% of diagonal] p90", lambda r: _percent_of_diagonal(r["translation_error_rel_p90"]),
      lambda r: r["translation_error_rel_p90"]),
     ("Total time [s] median", lambda r: _number(r["total_s_median"]), lambda r: r["total_s_median"]),
+    ("Time to success [s] median", lambda r: _number(r["time_to_success_s_median"]),
+     lambda r: r["time_to_success_s_median"]),
     ("Time to accuracy [s] median", lambda r: _number(r["time_to_accuracy_s_median"]),
      lambda r: r["time_to_accuracy_s_median"]),
     ("Iterations median", lambda r: _number(r["iterations_median"]), lambda r: r["iterations_median"]),
@@ -218,16 +221,17 @@ def _winners(rows: list[dict], best: dict[str, dict], palette) -> str:
     for problem, row in sorted(best.items()):
         others = sorted((r for r in rows if r["problem"] == problem and r is not row), key=_rank)
         runner = (f"{html.escape(others[0]['pipeline'])}: {_success(others[0])}, "
-                  f"{_number(others[0]['total_s_median'])} s" if others else "-")
+                  f"{_number(others[0]['time_to_success_s_median'])} s" if others else "-")
         lines.append(
             f"<tr><td>{html.escape(problem)}</td><td>{_swatch(palette, row['pipeline'])}"
             f"<b>{html.escape(row['pipeline'])}</b></td><td>{_success(row)}</td>"
             f"<td>{_number(row['rotation_error_deg_median'])}</td>"
             f"<td>{_percent_of_diagonal(row['translation_error_rel_median'])}</td>"
-            f"<td>{_number(row['total_s_median'])}</td><td>{runner}</td></tr>")
+            f"<td>{_number(row['time_to_success_s_median'])}</td><td>{_number(row['total_s_median'])}</td>"
+            f"<td>{runner}</td></tr>")
     head = ("<tr><th>Problem</th><th>Best pipeline</th><th>Success</th><th>Rotation error [deg] median</th>"
-            "<th>Translation error [% of diagonal] median</th><th>Total time [s] median</th>"
-            "<th>Runner-up (success, time)</th></tr>")
+            "<th>Translation error [% of diagonal] median</th><th>Time to success [s] median</th>"
+            "<th>Total time [s] median</th><th>Runner-up (success, time to success)</th></tr>")
     return f'<table class="sortable" id="winners"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
 
 
@@ -248,15 +252,16 @@ def _overall(records: list[RunRecord], best: dict[str, dict], palette) -> str:
         ok = [t for t in trials if t.status == "ok"]
         wins = sum(bool(t.success) for t in trials)
         summary.append((pipeline, wins, len(trials), median(t.rotation_error_deg for t in ok),
-                        median(t.timings.total_s for t in ok if t.timings)))
+                        median(time_to_success(t) for t in ok), median(t.timings.total_s for t in ok if t.timings)))
     summary.sort(key=lambda item: (-item[1] / item[2], math.inf if item[4] is None else item[4], item[0]))
-    for pipeline, wins, count, error, total in summary:
+    for pipeline, wins, count, error, to_success, total in summary:
         lines.append(
             f"<tr><td>{_swatch(palette, pipeline)}<b>{html.escape(pipeline)}</b></td>"
-            f"<td>{100 * wins / count:.1f}% ({wins}/{count})</td><td>{_number(error)}</td><td>{_number(total)}</td>"
+            f"<td>{100 * wins / count:.1f}% ({wins}/{count})</td><td>{_number(error)}</td>"
+            f"<td>{_number(to_success)}</td><td>{_number(total)}</td>"
             f"<td>{won.count(pipeline)} of {len(best)}</td></tr>")
     head = ("<tr><th>Pipeline</th><th>Success, all trials</th><th>Rotation error [deg] median</th>"
-            "<th>Total time [s] median</th><th>Problems won</th></tr>")
+            "<th>Time to success [s] median</th><th>Total time [s] median</th><th>Problems won</th></tr>")
     return f'<table class="sortable" id="overall"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
 
 
@@ -342,12 +347,14 @@ pre {{ background: #f7f7f7; padding: 1em; }}
 <p>{count} tasks: {problems} problems x {pipelines} pipelines. A trial succeeds when its final rotation error is under
 {thresholds[0]:g} deg and its translation error under {100 * thresholds[1]:g}% of the target's diagonal (errors of
 the final estimate against ground truth). Best pipeline per problem: the highest success rate, then the lowest
-median total time.</p>
+median time to success (the time until the estimate first met both thresholds, end to end: sampling, index, coarse
+stage and the fine registrar's iterations up to that point; a registrar that reports no per-iteration history
+counts its whole time).</p>
 <h2 id="pipelines">Pipelines over all problems</h2>
 {_overall(records, best, palette)}
-{"".join(_figure(f) for f in first)}
 <h2 id="best">Best pipeline per problem</h2>
 {_winners(rows, best, palette)}
+{"".join(_figure(f) for f in first)}
 <h2 id="summary-table">All pipelines</h2>
 <p>Medians and 90th percentiles over the finished trials; &#9733; marks each problem's best. Time to accuracy: the
 registration time at which an iteration first met both thresholds (registrars that report per-iteration history).

@@ -35,8 +35,23 @@ COLUMNS = [
     "problem", "pipeline", "trials", "ok", "timeouts", "errors", "success_rate",
     *(_column(field, q) for field, qs in STATISTICS for q in qs),
     *(_column(f"coarse_{field}", q) for field, qs in COARSE_STATISTICS for q in qs),
-    *(_column(stage, 50) for stage in STAGES), "warmup_s_total",
+    *(_column(stage, 50) for stage in STAGES), "warmup_s_total", "time_to_success_s_median",
 ]
+
+
+def time_to_success(record: RunRecord) -> float | None:
+    """How long a successful trial took to meet the thresholds, end to end: the stages before the fine registrar
+    plus its time to accuracy, or (a registrar without per-iteration history) the whole total; None for a miss.
+
+    One measure for every pipeline, so that a ranking by it is fair: a slow pipeline that creeps under the threshold
+    in its last iteration does not beat one that crosses it early and then polishes.
+    """
+    t = record.timings
+    if not record.success or t is None or t.total_s is None:
+        return None
+    if record.time_to_accuracy_s is None or t.register_s is None:
+        return t.total_s
+    return t.total_s - t.register_s + record.time_to_accuracy_s
 assert {field for field, _ in STATISTICS} <= set(attrs.fields_dict(RunRecord)) and set(STAGES) <= set(
     attrs.fields_dict(Timings)) and {field for field, _ in COARSE_STATISTICS} <= set(attrs.fields_dict(CoarseStage)), (
     "a summary column of a key that records do not have")
@@ -80,6 +95,7 @@ def summarise(records: Iterable[RunRecord | dict]) -> list[dict]:
             row[_column(stage, 50)] = _stat([getattr(r.timings, stage) for r in ok if r.timings], 50)
         # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
         row["warmup_s_total"] = sum((r.timings and r.timings.warmup_s) or 0.0 for r in group)
+        row["time_to_success_s_median"] = _stat([time_to_success(r) for r in ok], 50)
         rows.append(row)
     rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
     return rows

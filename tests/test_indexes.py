@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from scipy.spatial import cKDTree
 
 import regpipe
@@ -351,6 +351,8 @@ def test_knn_of_the_targets_themselves_read_only(spec):
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 120), st.integers(1, 30), st.integers(1, 30), st.integers(0, 2**32 - 1), st.booleans())
+# warm-kdtree(leafsize=1) once split a one-point node at a point of its neighbour: that point's cell was empty
+@example(n_targets=19, n_queries=20, k=1, seed=24, bounded=True)
 def test_knn_agrees_with_reference_on_clouds_with_duplicates(n_targets, n_queries, k, seed, bounded):
     rng = np.random.default_rng(seed)
     targets = rng.integers(0, 4, size=(n_targets, 3)).astype(float)  # many duplicates and exact ties
@@ -392,3 +394,18 @@ def test_knn_through_ignoring_hint():
     assert_knn(targets, queries, 4, wrapped.query_knn(queries, 4))
     without = regpipe.kit.accepting_hints(IndexWithoutHints().build(targets))
     assert not hasattr(without, "query_knn") and getattr(without, "query_knn", None) is None
+
+
+@pytest.mark.parametrize("leafsize", [1, 2, 3])
+def test_warm_kdtree_with_tiny_leaves_finds_every_bounded_neighbour(leafsize):
+    """Leaves of one or two points leave nodes with one row, or none: each must still be cut so its points lie in
+    its cell, or the search stops early (an exact neighbour within the bound was missed)."""
+    rng = np.random.default_rng(5)
+    for n in range(1, 60):
+        targets = rng.integers(0, 4, size=(n, 3)).astype(float)
+        queries = rng.integers(-1, 5, size=(40, 3)).astype(float)
+        built = regpipe.create("index", f"warm-kdtree(leafsize={leafsize})").build(targets)
+        for bound in (None, 1.5, 2.5):
+            reference = knn_reference(targets, queries, 1, bound)[0][:, 0]
+            np.testing.assert_array_equal(built.query(queries, bound)[0], reference)
+            assert_knn(targets, queries, min(3, n), built.query_knn(queries, min(3, n), bound), bound)

@@ -81,10 +81,17 @@ def _split(points, order, boxes, split_dim, split_value, depth, n, level, rank):
     boxes[node, :3] = low
     boxes[node, 3:] = high
     if level < depth:
-        dim = int(np.argmax(high - low))
         mid = ((2 * rank + 1) * n) >> (level + 1)
-        _select(order, points, dim, lo, hi, mid)
+        if hi - lo == 0:  # an empty node (leaves of one point): nothing to split, any plane keeps the cells right
+            split_dim[node] = 0
+            split_value[node] = 0.0
+            return
+        dim = int(np.argmax(high - low))
         split_dim[node] = dim
+        if mid >= hi:  # one row, and the right child gets none: the plane at it, so it lies in the left cell
+            split_value[node] = high[dim]
+            return
+        _select(order, points, dim, lo, hi, mid)
         split_value[node] = points[order[mid], dim]
 
 

@@ -19,7 +19,8 @@ def test_readme_states_exactly_three_commands_and_ci_runs_two_of_them():
     install, main_job, tests = blocks
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()
           if line.strip() and not line.startswith("#") and not line.startswith(("set ", "cd "))]
-    assert ci == [install, tests]
+    # before them only the system packages pip cannot give (.ci/install-chromium: the browser test's Chromium)
+    assert ci == ["bash .ci/install-chromium", install, tests]
     assert main_job.startswith("regpipe ")
 
 

@@ -29,6 +29,17 @@ def moved(angle_deg: float, translation_fraction: float, diagonal: float, seed: 
 
 
 @pytest.fixture(scope="session")
+def moved_bunny(tmp_path_factory):
+    """The bunny moved by a known 15 degree transform, and that transform, as files (moved.ply, truth.txt)."""
+    folder = tmp_path_factory.mktemp("moved")
+    bunny = regpipe.datasets.load("stanford-bunny")
+    truth = moved(15.0, 0.02, bunny.diagonal)
+    regpipe.write_ply(folder / "moved.ply", bunny.transformed(truth))
+    truth.save(folder / "truth.txt")
+    return folder, truth
+
+
+@pytest.fixture(scope="session")
 def testplugin_path(tmp_path_factory) -> Path:
     """regpipe-testplugin really installed (pip install --target) into a folder of its own."""
     target = tmp_path_factory.mktemp("site")

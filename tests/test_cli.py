@@ -7,21 +7,10 @@ import pytest
 
 import regpipe
 
-from conftest import moved, run_cli
+from conftest import run_cli
 
 BUNNY = "dataset:stanford-bunny"
 QUICK = str(Path(__file__).parents[1] / "examples" / "quick.toml")
-
-
-@pytest.fixture(scope="module")
-def moved_bunny(tmp_path_factory):
-    """The bunny moved by a known 15 degree transform, and that transform, as files."""
-    folder = tmp_path_factory.mktemp("moved")
-    bunny = regpipe.datasets.load("stanford-bunny")
-    truth = moved(15.0, 0.02, bunny.diagonal)
-    regpipe.write_ply(folder / "moved.ply", bunny.transformed(truth))
-    truth.save(folder / "truth.txt")
-    return folder, truth
 
 
 def test_run_with_a_coarse_stage_reports_both(moved_bunny):

@@ -8,22 +8,11 @@ import regpipe
 from regpipe.bench.config import Success
 from regpipe.cli import _parser, _shown
 
-from conftest import moved, run_cli
+from conftest import run_cli
 
 BUNNY = "dataset:stanford-bunny"
 SCANS = "dataset:stanford-bunny-scans/"
 CHEAP = ("--sampler", "random(n=2000)", "--registrar", "icp(max_iterations=3)")  # a local registrar, a few ms
-
-
-@pytest.fixture(scope="module")
-def moved_bunny(tmp_path_factory):
-    """The bunny moved by a known 15 degree transform, and that transform, as files."""
-    folder = tmp_path_factory.mktemp("moved")
-    bunny = regpipe.datasets.load("stanford-bunny")
-    truth = moved(15.0, 0.02, bunny.diagonal)
-    regpipe.write_cloud(folder / "moved.ply", bunny.transformed(truth))
-    truth.save(folder / "truth.txt")
-    return folder, truth
 
 
 def test_a_recovered_transform_is_ok(moved_bunny):

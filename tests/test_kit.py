@@ -66,8 +66,12 @@ def test_every_public_name_is_exported():
 # stop reasons and rules ------------------------------------------------------------------------------------
 def test_stop_reasons_are_strings_that_know_whether_they_mean_convergence():
     assert kit.StopReason.SMALL_MOTION == "small-motion" and str(kit.StopReason.SMALL_MOTION) == "small-motion"
-    assert {r for r in kit.StopReason if r.converged} == {kit.StopReason.RELATIVE_CHANGE, kit.StopReason.SMALL_MOTION}
+    assert {r for r in kit.StopReason if r.converged} == {kit.StopReason.RELATIVE_CHANGE, kit.StopReason.SMALL_MOTION,
+                                                          kit.StopReason.CYCLE}
     state = kit.State(3, rmse=1.0, fitness=0.5, motion=0.0, elapsed=2.0)
+    assert kit.Cycle(1e-9)(state, state) is None  # no pose two updates back yet (returned = inf)
+    back = kit.State(4, rmse=1.1, fitness=0.5, motion=0.3, elapsed=2.1, returned=1e-17)
+    assert kit.Cycle(1e-9)(state, back) is kit.StopReason.CYCLE and kit.Cycle(0.0)(state, back) is None
     assert kit.MaxIterations(3)(state, state) is kit.StopReason.MAX_ITERATIONS
     assert kit.TimeBudget(2.0)(state, state) is kit.StopReason.TIME_BUDGET
     assert kit.SmallMotion(0.0)(state, state) is None  # 0 turns it off
@@ -227,3 +231,39 @@ def test_collinear_pairs_stop_the_loop_as_degenerate():
     result = HalfWeights().register(line, line, RigidTransform.identity(),
                                     regpipe.create("index", "kdtree").build(line.points))
     assert result.stop_reason == "degenerate-correspondences" and "collinear" in result.notes
+
+
+def test_a_two_pose_cycle_stops_as_a_cycle_not_at_the_iteration_limit(pair):
+    source, target, _ = pair
+    built = regpipe.create("index", "kdtree").build(target.points)
+    steps = iter([0.05, -0.05] * 50)
+
+    @attrs.frozen(kw_only=True)
+    class Alternating(kit.ICPLoop):
+        def update(self, matches):
+            return RigidTransform.from_rotvec([0.0, 0.0, next(steps)]).rotation, np.zeros(3)
+
+    result = Alternating(max_iterations=100).register(source, target, RigidTransform.identity(), built)
+    assert result.stop_reason == "cycle" and result.converged and result.iterations == 2
+    poses = [h.transform.matrix for h in result.history]
+    np.testing.assert_allclose(poses[2], poses[0], atol=1e-12)  # back where it was two updates before
+    off = Alternating(max_iterations=6, min_motion_rel=0).register(source, target, RigidTransform.identity(), built)
+    assert off.stop_reason == "max-iterations"  # 0 turns it off, with small-motion
+
+
+def test_icp_plane_on_real_scans_stops_on_its_cycle():
+    """bun000 -> bun270 from bun.conf at 3 mm: the pairs flip between two sets (the rmse alternates by 0.04 um) and
+    the loop ran to its limit; now it stops there, with the same estimate."""
+    source = regpipe.datasets.load("stanford-bunny-scans/bun000")
+    target = regpipe.datasets.load("stanford-bunny-scans/bun270")
+    truth = regpipe.datasets.relative_pose("bun000", "bun270")
+    built = regpipe.create("index", "kdtree").build(target.points)
+    spec = "icp-plane(max_correspondence_distance=0.003, max_iterations=100)"
+    result = regpipe.create("registrar", spec).register(source, target, truth, built)
+    assert result.stop_reason == "cycle" and result.iterations < 40
+    no_cycle = regpipe.create("registrar", spec.replace(")", ", min_motion_rel=0)"))
+    longer = no_cycle.register(source, target, truth, built)
+    assert longer.stop_reason == "max-iterations" and longer.iterations == 100
+    # both end on one of the cycle's two poses
+    gap = regpipe.metrics.pose_error(result.transform, longer.transform, target.diagonal, source.points.mean(axis=0))
+    assert gap.rotation_deg < 0.05 and gap.translation_rel < 1e-3

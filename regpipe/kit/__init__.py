@@ -12,7 +12,7 @@ so do the adapters under plugins/.  By concern:
 - alignment: :func:`best_fit_transform` (weighted, closed form), :func:`fit_from_moments`,
   :class:`DegenerateCorrespondences`.
 - convergence: :class:`StopReason`, :class:`State` and the rules :class:`RelativeChange`,
-  :class:`SmallMotion`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
+  :class:`SmallMotion`, :class:`Cycle`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
 - the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``),
   :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
@@ -27,6 +27,7 @@ conformance checks for a plugin's tests in regpipe.testing.
 from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform, fit_from_moments
 from regpipe.kit.convergence import (
     CONVERGED_REASONS,
+    Cycle,
     MaxIterations,
     RelativeChange,
     SmallMotion,
@@ -63,7 +64,7 @@ from regpipe.kit.validators import (
 )
 
 __all__ = [
-    "CONVERGED_REASONS", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
+    "CONVERGED_REASONS", "Cycle", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
     "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
     "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "index_name", "mark_misses", "move_points", "nearest",

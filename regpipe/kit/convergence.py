@@ -8,6 +8,7 @@ first reason; ``RegistrationResult.stop_reason`` holds its text.
 from __future__ import annotations
 
 import enum
+import math
 
 import attrs
 import numpy as np
@@ -19,6 +20,7 @@ class StopReason(str, enum.Enum):
 
     RELATIVE_CHANGE = "relative-change"
     SMALL_MOTION = "small-motion"
+    CYCLE = "cycle"
     MAX_ITERATIONS = "max-iterations"
     TIME_BUDGET = "time-budget"
     TOO_FEW_CORRESPONDENCES = "too-few-correspondences"
@@ -34,7 +36,7 @@ class StopReason(str, enum.Enum):
 
 
 #: Reasons that mean convergence (RegistrationResult.converged is True).
-CONVERGED_REASONS = frozenset({StopReason.RELATIVE_CHANGE, StopReason.SMALL_MOTION})
+CONVERGED_REASONS = frozenset({StopReason.RELATIVE_CHANGE, StopReason.SMALL_MOTION, StopReason.CYCLE})
 
 
 @attrs.frozen
@@ -46,6 +48,7 @@ class State:
     fitness: float
     motion: float = 0.0  # RMS displacement of the source points by the last update
     elapsed: float = 0.0  # seconds since registration started
+    returned: float = math.inf  # RMS displacement from where the update before the last one left them
 
 
 @attrs.frozen
@@ -74,6 +77,22 @@ class SmallMotion:
 
     def __call__(self, previous: State, current: State) -> StopReason | None:
         return StopReason.SMALL_MOTION if current.motion < self.threshold else None
+
+
+@attrs.frozen
+class Cycle:
+    """Stop when two updates bring the source points back within ``threshold`` (RMS) of where they were.
+
+    Pairs that flip between two sets make ICP step back and forth between two poses for ever, each step large,
+    rmse and fitness alternating: neither SmallMotion nor RelativeChange sees it, and the loop would run to its
+    iteration limit.  The estimate has settled (on the last pose of the two), so this counts as convergence.
+    0 turns it off.
+    """
+
+    threshold: float
+
+    def __call__(self, previous: State, current: State) -> StopReason | None:
+        return StopReason.CYCLE if current.returned < self.threshold else None
 
 
 @attrs.frozen

@@ -17,6 +17,7 @@ nor in the rmse and fitness the history records.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -27,7 +28,8 @@ from numba import njit, prange
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, PluginError
 from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
-from regpipe.kit.convergence import MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget, rms_motion
+from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget,
+                                     rms_motion)
 from regpipe.kit.index_checks import index_name, nearest
 from regpipe.kit.validators import at_least_one, non_negative, positive
 from regpipe.protocols import BuiltIndex
@@ -92,7 +94,8 @@ class ICPLoop:
 
     Stops at the first of: rmse and fitness change by less than their relative
     tolerances; an update moves the source points by less than
-    ``min_motion_rel`` times the target diagonal (RMS); ``max_iterations``;
+    ``min_motion_rel`` times the target diagonal (RMS); two updates bring them
+    back within that of where they were (a cycle); ``max_iterations``;
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3
     pairs, or pairs that do not determine a motion (not converged).
     """
@@ -108,7 +111,8 @@ class ICPLoop:
     min_motion_rel: float = attrs.field(
         default=1e-9,
         validator=non_negative,
-        metadata={"doc": "stop when an update moves the points less than this (RMS, x target diagonal)"},
+        metadata={"doc": "stop when an update moves the points less than this, or two bring them back within it "
+                         "(RMS, x target diagonal)"},
     )
     max_time_s: float | None = attrs.field(
         default=None,
@@ -160,6 +164,7 @@ class ICPLoop:
         rules = (
             RelativeChange(self.relative_rmse, self.relative_fitness),
             SmallMotion(self.min_motion_rel * target.diagonal),
+            Cycle(self.min_motion_rel * target.diagonal),
             MaxIterations(self.max_iterations),
         )
         return rules + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
@@ -186,7 +191,7 @@ class ICPLoop:
         moved = np.empty_like(src)  # one buffer for every iteration's moved source
         hint = None  # last iteration's answers start this iteration's searches
 
-        def measure(iteration: int, motion: float = 0.0) -> tuple[State, Matches]:
+        def measure(iteration: int, motion: float = 0.0, returned: float = math.inf) -> tuple[State, Matches]:
             nonlocal hint
             move_points(src, rotation, translation, moved)
             matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, prepared))
@@ -195,9 +200,10 @@ class ICPLoop:
             transform = RigidTransform.from_rotation_translation(rotation, translation)
             elapsed = time.perf_counter() - start
             history.append(IterationRecord(iteration, elapsed, matches.rmse, fitness, matches.count, transform))
-            return State(iteration, matches.rmse, fitness, motion, elapsed), matches
+            return State(iteration, matches.rmse, fitness, motion, elapsed, returned), matches
 
         state, matches = measure(0)
+        last_pose = None  # the pose before the latest update
         stop_reason, note = None, ""
         while stop_reason is None:
             if matches.count < MIN_PAIRS:
@@ -210,9 +216,12 @@ class ICPLoop:
                 stop_reason, note = StopReason.DEGENERATE_CORRESPONDENCES, str(exc)
                 break
             motion = rms_motion(step_r, step_t, rotation @ centre + translation, rotation @ spread @ rotation.T)
+            before = (rotation, translation)  # the pose this update leaves: the next one may come back to it
             rotation, translation = step_r @ rotation, step_r @ translation + step_t
+            returned = math.inf if last_pose is None else _returned(last_pose, (rotation, translation), centre, spread)
+            last_pose = before
             previous = state
-            state, matches = measure(previous.iteration + 1, motion)
+            state, matches = measure(previous.iteration + 1, motion, returned)
             for rule in rules:
                 stop_reason = rule(previous, state)
                 if stop_reason:
@@ -238,6 +247,13 @@ class ICPLoop:
         # every pair kept whatever the user's bound, so the fit and the motion test run too
         short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=None)
         short.register(cloud, target, RigidTransform.identity(), reference_index(target.points))
+
+
+def _returned(then: tuple[np.ndarray, np.ndarray], now: tuple[np.ndarray, np.ndarray], centre, spread) -> float:
+    """RMS displacement of the source points between two poses (rotation, translation), from their moments."""
+    (r0, t0), (r1, t1) = then, now
+    relative = r1 @ r0.T
+    return rms_motion(relative, t1 - relative @ t0, r0 @ centre + t0, r0 @ spread @ r0.T)
 
 
 def check_rows(index: BuiltIndex, rows: np.ndarray, targets: int) -> None:

@@ -468,28 +468,37 @@ def _lzf():
     return lzf
 
 
-def write_pcd(path: str | os.PathLike, cloud: PointCloud, *, data: str = "binary") -> None:
+def write_pcd(path: str | os.PathLike, cloud: PointCloud, *, data: str = "binary", single: bool = False) -> None:
     """Write a cloud as PCD: x y z (and normal_x normal_y normal_z) as doubles (F 8), so it reads back bit-exact.
 
     ``data`` is ``"binary"``, ``"ascii"`` (17 significant digits: exact too) or ``"binary_compressed"`` (LZF).
+    ``single``: floats (F 4) instead, rounded to float32, for readers that take no doubles (Open3D's legacy
+    ``o3d.io.read_point_cloud`` reads binary F 8 fields as garbage; its ``o3d.t.io`` and PCL read them right).
     """
     path = Path(path)
     if data not in PCD_DATA:
         raise InputError(f"{path}: unknown PCD DATA kind {data!r}; known: {', '.join(PCD_DATA)}")
     names = ["x", "y", "z"] + (list(_PCD_NORMALS) if cloud.normals is not None else [])
     columns = cloud.points if cloud.normals is None else np.hstack([cloud.points, cloud.normals])
+    size, dtype = (4, "<f4") if single else (8, "<f8")
+    if single:
+        with np.errstate(over="ignore"):
+            columns = columns.astype(np.float32)
+        if not np.isfinite(columns).all():
+            raise InputError(f"{path}: coordinates beyond float32's range (3.4e38) cannot be written as single")
     n, k = len(cloud), len(names)
     header = (f"# .PCD v0.7 - Point Cloud Data file format, written by regpipe\nVERSION 0.7\n"
-              f"FIELDS {' '.join(names)}\nSIZE {' '.join(['8'] * k)}\nTYPE {' '.join(['F'] * k)}\n"
+              f"FIELDS {' '.join(names)}\nSIZE {' '.join([str(size)] * k)}\nTYPE {' '.join(['F'] * k)}\n"
               f"COUNT {' '.join(['1'] * k)}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n")
     with _writing(path) as stream:
         stream.write(header.encode("ascii"))
         if data == "ascii":
-            np.savetxt(stream, columns, fmt="%.17g")
+            # every digit of the (float32-rounded) value: a float32 reader and a double one read the same number
+            np.savetxt(stream, columns.astype(np.float64), fmt="%.17g")
         elif data == "binary":
-            stream.write(np.ascontiguousarray(columns, dtype="<f8").data)
+            stream.write(np.ascontiguousarray(columns, dtype=dtype).data)
         else:
-            raw = np.ascontiguousarray(columns.T, dtype="<f8").tobytes()  # field after field, as PCL packs it
+            raw = np.ascontiguousarray(columns.T, dtype=dtype).tobytes()  # field after field, as PCL packs it
             # room for data that does not shrink: LZF then stores it as literal runs, 1 byte per 32 more
             packed = _lzf().compress(raw, len(raw) + len(raw) // 32 + 64) if raw else b""
             stream.write(struct.pack("<II", len(packed), len(raw)))

@@ -232,12 +232,30 @@ def test_pcd_written_by_open3d_reads_as_open3d_reads_it(tmp_path, o3d, cloud, ho
 
 @pytest.mark.parametrize("data", DATA)
 def test_open3d_tensor_reader_reads_our_doubles_exactly(tmp_path, o3d, cloud, data):
-    # (Open3D's legacy o3d.io reader reads F 8 binary fields as zeros; its tensor reader handles them)
+    # (Open3D's legacy o3d.io reader misreads F 8 binary fields: write_pcd(single=True) is for it)
     path = tmp_path / "ours.pcd"
     write_pcd(path, cloud, data=data)
     theirs = o3d.t.io.read_point_cloud(str(path))
     np.testing.assert_array_equal(theirs.point.positions.numpy(), cloud.points)
     np.testing.assert_array_equal(theirs.point.normals.numpy(), cloud.normals)
+
+
+@pytest.mark.parametrize("data", DATA)
+def test_single_precision_pcd_reads_in_open3d_legacy_reader(tmp_path, o3d, cloud, data):
+    path = tmp_path / "single.pcd"
+    write_pcd(path, cloud, data=data, single=True)
+    assert b"\nSIZE 4 4 4 4 4 4\n" in path.read_bytes()[:300]
+    expected = cloud.points.astype(np.float32).astype(np.float64)
+    np.testing.assert_array_equal(read_cloud(path).points, expected)  # exact to float32, as written
+    legacy = o3d.io.read_point_cloud(str(path))
+    np.testing.assert_array_equal(np.asarray(legacy.points), expected)
+    np.testing.assert_allclose(np.asarray(legacy.normals), cloud.normals, atol=1e-6)
+
+
+def test_single_precision_refuses_coordinates_past_float32(tmp_path):
+    with pytest.raises(InputError, match="beyond float32's range"):
+        write_pcd(tmp_path / "far.pcd", PointCloud(np.array([[1e39, 0.0, 0.0]] * 3)), single=True)
+    assert not (tmp_path / "far.pcd").exists()
 
 
 # --------------------------------------------------------------------------- LAS and LAZ

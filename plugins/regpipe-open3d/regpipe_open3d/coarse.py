@@ -101,7 +101,11 @@ class _Open3DCoarse:
         sizes = f"{len(src.points)} source and {len(tgt.points)} target points after the {voxel:.3g} voxel grid"
         if min(len(src.points), len(tgt.points)) < MIN_POINTS:
             return _failed("too-few-points", f"{sizes}: at least {MIN_POINTS} each are needed. {self.notes}")
-        found = self._align(src, tgt, src_features, tgt_features, distance)
+        # Open3D's own warnings (its RANSAC's "too few correspondences after mutual filter, fall back to original
+        # correspondences") would print once per task, thousands of lines in a sweep's log; errors still print
+        utility = o3d().utility
+        with utility.VerbosityContextManager(utility.VerbosityLevel.Error):
+            found = self._align(src, tgt, src_features, tgt_features, distance)
         matrix = np.asarray(found.transformation, dtype=np.float64)
         inliers = len(found.correspondence_set)
         counts = f"{sizes}; {inliers} inlier correspondences within {distance:.3g} at the estimate."

@@ -3,8 +3,8 @@
     python benchmarks/coarse_scans.py [--pairs 23] [--seed 0] [--no-open3d] [--json out.json]
 
 The problems: every pair of the ten bundled scans that overlaps by at least 30%
-both ways (the fraction of each scan's points within 2 mm of the other under
-the bun.conf ground truth; 23 of the 45 pairs), the source (the scan listed
+(regpipe.datasets.bunny_scans.pairs_by_overlap, as a bench's ``pairs =
+"overlap>=0.3"``: 23 of the 45 pairs), the source (the scan listed
 first) turned by a uniformly random rotation about its centroid and shifted by
 10% of the diagonal, seeded per pair.  Each coarse method starts from the
 identity; ``icp-plane(max_correspondence_distance=0.003)`` then refines its
@@ -23,47 +23,21 @@ are compiled before timing.  Open3D needs libusb-1.0 loaded first (libusb-packag
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import statistics
 import time
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-import regpipe
-from regpipe.datasets.bunny_scans import SCANS
+from icp_dragon import load_open3d  # the same Open3D loading as the other benchmarks
 
-OVERLAP_DISTANCE = 0.002
+import regpipe
+from regpipe.datasets.bunny_scans import SCANS, pair_overlap, pairs_by_overlap
+
 MIN_OVERLAP = 0.3
 METHODS = ["fpfh-ransac", "fpfh-gnc"]
 FINE = "icp-plane(max_correspondence_distance=0.003)"  # 1.5 voxels: 1 cm drifts off bun.conf on real scans
-
-
-def load_open3d():
-    import ctypes
-
-    import libusb_package
-
-    ctypes.CDLL(str(libusb_package.get_library_path()), mode=ctypes.RTLD_GLOBAL)
-    import open3d
-
-    return open3d
-
-
-def overlapping_pairs(clouds) -> list[tuple[str, str, float]]:
-    pairs = []
-    for a, b in itertools.combinations(SCANS, 2):
-        truth = regpipe.datasets.relative_pose(a, b)
-        there, _ = cKDTree(clouds[b].points).query(clouds[a].transformed(truth).points,
-                                                   distance_upper_bound=OVERLAP_DISTANCE)
-        back, _ = cKDTree(clouds[a].points).query(clouds[b].transformed(truth.inverse()).points,
-                                                  distance_upper_bound=OVERLAP_DISTANCE)
-        overlap = min(np.isfinite(there).mean(), np.isfinite(back).mean())
-        if overlap >= MIN_OVERLAP:
-            pairs.append((a, b, float(overlap)))
-    return pairs
 
 
 def random_motion(cloud, seed: int) -> regpipe.RigidTransform:
@@ -112,7 +86,7 @@ def main() -> None:
     args = parser.parse_args()
 
     clouds = {scan: regpipe.datasets.load(f"stanford-bunny-scans/{scan}") for scan in SCANS}
-    pairs = overlapping_pairs(clouds)[: args.pairs]
+    pairs = [(a, b, pair_overlap(a, b)) for a, b in pairs_by_overlap(MIN_OVERLAP)][: args.pairs]
     o3d = None if args.no_open3d else load_open3d()
     methods = METHODS + ([] if o3d is None else ["open3d-ransac"])
     registrars = {name: regpipe.create("registrar", name) for name in METHODS}

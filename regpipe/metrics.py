@@ -68,10 +68,13 @@ def point_spacing(points: np.ndarray) -> float:
     from scipy.spatial import cKDTree
 
     points = np.asarray(points, dtype=np.float64)
+    return _spacing(cKDTree(points), points)
+
+
+def _spacing(tree, points: np.ndarray) -> float:
     if len(points) < 2:
         return 0.0
-    sample = points[:: max(1, len(points) // _OVERLAP_SAMPLE)]
-    distances, _ = cKDTree(points).query(sample, k=2)
+    distances, _ = tree.query(points[:: max(1, len(points) // _OVERLAP_SAMPLE)], k=2)
     return float(np.median(distances[:, 1]))
 
 
@@ -86,6 +89,7 @@ def overlap(source: np.ndarray, target: np.ndarray, truth: RigidTransform, spaci
     if len(source) == 0 or len(target) == 0:
         return 0.0
     sample = source[:: max(1, len(source) // _OVERLAP_SAMPLE)]
-    reach = spacings * point_spacing(target)
-    distances, _ = cKDTree(target).query(truth.apply(sample), distance_upper_bound=reach)
+    tree = cKDTree(target)  # one tree for the spacing and the search
+    reach = spacings * _spacing(tree, target)
+    distances, _ = tree.query(truth.apply(sample), distance_upper_bound=reach)
     return float(np.isfinite(distances).mean()) if reach > 0 else float((distances == 0).mean())

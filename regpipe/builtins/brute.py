@@ -21,8 +21,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from regpipe.kit.validators import positive
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.knn import offer
+from regpipe.kit.validators import positive
 from regpipe.warmup import exercise_index
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
@@ -157,14 +158,7 @@ def _knn(queries_t, tx, ty, tz, bound2, squared, rows):
                     d = distances[j]
                     if d < worst[j]:
                         best = squared[q0 + j]
-                        found = rows[q0 + j]
-                        p = k - 1
-                        while p > 0 and best[p - 1] > d:
-                            best[p] = best[p - 1]
-                            found[p] = found[p - 1]
-                            p -= 1
-                        best[p] = d
-                        found[p] = i
+                        offer(best, rows[q0 + j], d, i)
                         worst[j] = min(best[k - 1], bound2)
         for j in range(lanes):
             for t in range(k):

@@ -56,6 +56,7 @@ from regpipe.kit import (
     StopReason,
     at_least_one,
     best_fit_transform,
+    fraction_below_one,
     open_unit_interval,
     positive,
     seed_value,
@@ -77,11 +78,6 @@ GEOMETRY_CONDITION_TOL = 1e-3
 #: Stop reasons of a coarse registrar besides regpipe.kit.StopReason's.
 CONFIDENCE = "confidence"  # RANSAC: the inlier ratio found makes further samples pointless
 WEIGHTS_SETTLED = "weights-settled"  # GNC: the weights stopped changing
-
-
-def _unit_fraction_open(instance, attribute, value) -> None:
-    if value is not None and not (0.0 < value < 1.0):
-        raise ValueError(f"parameter {attribute.name!r} must lie in (0, 1), got {value!r}")
 
 
 def _more_than_one(instance, attribute, value) -> None:
@@ -402,7 +398,7 @@ class CoarseRegistrar:
         "doc": "most neighbours in an FPFH neighbourhood"})
     mutual: bool = attrs.field(default=True, validator=attrs.validators.instance_of(bool), metadata={
         "doc": "keep only mutual nearest neighbours in feature space"})
-    ratio: float | None = attrs.field(default=None, validator=_unit_fraction_open, metadata={
+    ratio: float | None = attrs.field(default=None, validator=fraction_below_one, metadata={
         "doc": "Lowe's ratio test: keep a match when nearest / second-nearest feature distance < ratio (None: off)"})
     max_correspondence_distance: float | None = attrs.field(default=None, validator=positive, metadata={
         "doc": "inlier threshold (noise bound), target units (None: distance_voxels x the voxel)"})
@@ -486,9 +482,9 @@ class FPFHRansac(CoarseRegistrar):
 
     max_iterations: int = attrs.field(default=100_000, validator=at_least_one, metadata={
         "doc": "most 3-correspondence samples"})
-    confidence: float = attrs.field(default=0.999, validator=_unit_fraction_open, metadata={
+    confidence: float = attrs.field(default=0.999, validator=fraction_below_one, metadata={
         "doc": "stop once a sample of inliers only would have been drawn with this probability"})
-    edge_length_ratio: float = attrs.field(default=0.9, validator=_unit_fraction_open, metadata={
+    edge_length_ratio: float = attrs.field(default=0.9, validator=fraction_below_one, metadata={
         "doc": "a sample's pairwise distances in the two clouds must agree within this ratio"})
     seed: int = attrs.field(default=0, validator=seed_value, metadata={"doc": "random seed of the sampling"})
 

@@ -34,6 +34,7 @@ from numba import njit, prange
 from scipy.spatial import Delaunay, QhullError
 
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
+from regpipe.kit.knn import offer
 from regpipe.kit.validators import non_negative
 from regpipe.component import Component
 from regpipe.errors import InputError
@@ -130,13 +131,7 @@ def _offer_site(best, found, k, d2, u, row_indptr, site_rows, worst, bound2):
     for r in range(row_indptr[u], row_indptr[u + 1]):
         if not d2 < worst:
             break
-        p = k - 1
-        while p > 0 and best[p - 1] > d2:
-            best[p] = best[p - 1]
-            found[p] = found[p - 1]
-            p -= 1
-        best[p] = d2
-        found[p] = site_rows[r]
+        offer(best, found, d2, site_rows[r])
         worst = min(best[k - 1], bound2)
     return worst
 

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target
+from regpipe.kit.knn import offer
 from regpipe.kit.validators import at_least_one
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
@@ -350,25 +351,13 @@ def _nearest(sorted_points, boxes, cells, frames, split_dim, split_value, depth,
 
 
 @njit(inline="always")
-def _offer(best, found, k, d2, i):
-    """Put (d2, i) into the sorted buffer best[:k] / found[:k], dropping its last entry (d2 < best[k - 1])."""
-    p = k - 1
-    while p > 0 and best[p - 1] > d2:
-        best[p] = best[p - 1]
-        found[p] = found[p - 1]
-        p -= 1
-    best[p] = d2
-    found[p] = i
-
-
-@njit(inline="always")
 def _scan_leaf(sorted_points, n, depth, leaf, qx, qy, qz, best, found, k, bound2, worst):
     """Offer every point of ``leaf``; the new pruning radius (squared): the k-th best so far, at most ``bound2``."""
     for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
         dx, dy, dz = qx - sorted_points[i, 0], qy - sorted_points[i, 1], qz - sorted_points[i, 2]
         d2 = dx * dx + dy * dy + dz * dz
         if d2 < worst:
-            _offer(best, found, k, d2, i)
+            offer(best, found, d2, i)
             worst = min(best[k - 1], bound2)
     return worst
 

@@ -4,7 +4,7 @@ regpipe's built-ins use exactly this, and nothing else of regpipe's insides;
 so do the adapters under plugins/.  By concern:
 
 - validators (attrs field validators for parameters): :func:`positive`, :func:`non_negative`,
-  :func:`at_least_one`, :func:`open_unit_interval`, :func:`point_count`, :func:`seed_value`,
+  :func:`at_least_one`, :func:`open_unit_interval`, :func:`fraction_below_one`, :func:`point_count`, :func:`seed_value`,
   :func:`thread_count`, and the bounds :data:`MAX_THREADS`, :data:`MAX_SAMPLE_POINTS`.
 - indexes: :func:`check_target`, :func:`check_points`, :func:`check_max_distance`,
   :func:`check_hint`, :func:`check_k`, :func:`mark_misses` for an index's author; :func:`nearest` (a checked
@@ -18,7 +18,8 @@ so do the adapters under plugins/.  By concern:
 
 Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals over
 ``query_knn`` rows, orientation, plane covariances), regpipe.kit.robust (IRLS weights of
-robust kernels), regpipe.kit.features (FPFH descriptors).
+robust kernels), regpipe.kit.features (FPFH descriptors); for compiled index searches,
+regpipe.kit.knn (the sorted k-buffer).
 
 Warm-up helpers (tiny clouds to compile kernels on) are in regpipe.warmup;
 conformance checks for a plugin's tests in regpipe.testing.
@@ -55,6 +56,7 @@ from regpipe.kit.validators import (
     MAX_SAMPLE_POINTS,
     MAX_THREADS,
     at_least_one,
+    fraction_below_one,
     non_negative,
     open_unit_interval,
     point_count,
@@ -67,7 +69,7 @@ __all__ = [
     "CONVERGED_REASONS", "Cycle", "DegenerateCorrespondences", "ICPLoop", "IgnoringHint", "MAX_SAMPLE_POINTS", "MAX_THREADS",
     "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
     "accepting_hints", "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
-    "check_rows", "check_target", "checked_answer", "fit_from_moments", "index_name", "mark_misses", "move_points", "nearest",
+    "check_rows", "check_target", "checked_answer", "fit_from_moments", "fraction_below_one", "index_name", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "rms_motion", "seed_value", "takes_hint",
     "thread_count",
 ]

@@ -25,6 +25,12 @@ def open_unit_interval(instance, attribute, value) -> None:
         raise ValueError(f"parameter {attribute.name!r} must lie in (0, 1], got {value!r}")
 
 
+def fraction_below_one(instance, attribute, value) -> None:
+    """(0, 1), both ends open: a probability short of certainty, a ratio that must leave room."""
+    if value is not None and not (0.0 < value < 1.0):
+        raise ValueError(f"parameter {attribute.name!r} must lie in (0, 1), got {value!r}")
+
+
 #: Most points a sampler may be asked to make (about 2.4 GB of coordinates alone).
 MAX_SAMPLE_POINTS = 100_000_000
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
-from regpipe.kit import at_least_one, open_unit_interval, positive, seed_value
+from regpipe.kit import at_least_one, fraction_below_one, open_unit_interval, positive, seed_value
 
 from regpipe_open3d._clouds import to_open3d
 from regpipe_open3d._library import o3d
@@ -35,11 +35,6 @@ MAX_VOXEL_INDEX = 2.0**30
 
 #: Points each voxelised cloud needs at least (a RANSAC sample of 3 and a few to check it on).
 MIN_POINTS = 6
-
-
-def _fraction_below_one(instance, attribute, value) -> None:
-    if not 0.0 < value < 1.0:
-        raise ValueError(f"parameter {attribute.name!r} must lie in (0, 1), got {value!r}")
 
 
 @attrs.frozen(kw_only=True)
@@ -180,7 +175,7 @@ class Open3DFPFHRansac(_Open3DCoarse):
         metadata={"doc": "feature matches per RANSAC hypothesis"},
     )
     edge_length: float = attrs.field(
-        default=0.9, validator=_fraction_below_one,
+        default=0.9, validator=fraction_below_one,
         metadata={"doc": "edge-length checker: a hypothesis's edges in source and target agree to this ratio"},
     )
     max_iteration: int = attrs.field(
@@ -188,7 +183,7 @@ class Open3DFPFHRansac(_Open3DCoarse):
         metadata={"doc": "most RANSAC iterations"},
     )
     confidence: float = attrs.field(
-        default=0.999, validator=_fraction_below_one,
+        default=0.999, validator=fraction_below_one,
         metadata={"doc": "RANSAC stops early once it holds the best hypothesis with this probability"},
     )
 
@@ -230,7 +225,7 @@ class Open3DFGR(_Open3DCoarse):
         metadata={"doc": "FGR's iterations (Open3D's default)"},
     )
     tuple_scale: float = attrs.field(
-        default=0.95, validator=_fraction_below_one,
+        default=0.95, validator=fraction_below_one,
         metadata={"doc": "tuple test: edge lengths of matched triples agree to this ratio (Open3D's default)"},
     )
     maximum_tuple_count: int = attrs.field(

@@ -37,6 +37,7 @@ class Param:
     default: Any = REQUIRED
     annotation: Any = None  # a type, Optional[...] or Literal[...]; None: not checked
     doc: str = ""
+    infinite: bool = False  # inf is a value it takes (a bound that is off: attrs metadata {"infinite": True})
 
     @property
     def required(self) -> bool:
@@ -86,8 +87,10 @@ def _type_name(annotation: Any) -> str:
 def params_of(factory: Callable[..., Any]) -> tuple[Param, ...]:
     """The keyword parameters a factory accepts, with defaults, types and docs."""
     docs: dict[str, str] = {}
+    infinite: set[str] = set()
     if attrs.has(factory):
         docs = {f.name: f.metadata.get("doc", "") for f in attrs.fields(factory)}
+        infinite = {f.name for f in attrs.fields(factory) if f.metadata.get("infinite")}
     annotated = factory.__init__ if inspect.isclass(factory) and not attrs.has(factory) else factory
     try:
         hints = typing.get_type_hints(annotated)
@@ -100,7 +103,7 @@ def params_of(factory: Callable[..., Any]) -> tuple[Param, ...]:
         default = REQUIRED if p.default is p.empty else p.default
         if isinstance(default, attrs.Factory):  # attrs shows factories, not values
             default = default.factory()
-        params.append(Param(p.name, default, hints.get(p.name), docs.get(p.name, "")))
+        params.append(Param(p.name, default, hints.get(p.name), docs.get(p.name, ""), p.name in infinite))
     return tuple(params)
 
 
@@ -186,7 +189,7 @@ class Component:
                     raise SpecError(
                         f"{label}: parameter {param.name!r} must be {param.type_name()}, got {_shown(value)}"
                     )
-                problem = _out_of_range(value)
+                problem = None if param.infinite and value == math.inf else _out_of_range(value)
                 if problem is not None:
                     takes_none = param.annotation is not None and param.accepts(None)
                     hint = " (None means no limit here)" if isinstance(value, float) and takes_none else ""

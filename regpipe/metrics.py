@@ -18,6 +18,7 @@ import math
 
 import attrs
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from regpipe.cloud import MAX_COORDINATE
 from regpipe.errors import InputError
@@ -35,9 +36,10 @@ def rotation_error_deg(estimate: RigidTransform, truth: RigidTransform) -> float
 
     From the rotation blocks alone: composing the translations could overflow for a wild estimate.  With the
     start as ``estimate`` (the identity when none is given), this is a problem's start angle: how far the
-    registrar has to turn.
+    registrar has to turn.  The product is not re-checked as a rotation: two blocks each orthonormal to 1e-6
+    (published poses are kept so) multiply to one that may be off by a little more.
     """
-    return RigidTransform.from_rotation_translation(estimate.rotation @ truth.rotation.T).angle_deg
+    return float(Rotation.from_matrix(estimate.rotation @ truth.rotation.T).magnitude() * 180.0 / np.pi)
 
 
 def _positive(instance, attribute, value) -> None:

@@ -15,7 +15,9 @@ from regpipe.protocols import NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
 from regpipe.result import RegistrationResult, finite_or_none
 from regpipe.transform import RigidTransform
-from regpipe.kit.index_checks import takes_hint
+from regpipe.kit.index_checks import nearest, takes_hint
+from regpipe.kit.kdtree import KDTreeIndex
+from regpipe.kit.scale import BOUND_SPACINGS, DataScale, chosen_values, scaled
 from regpipe.kit.warmup import warm_up
 
 
@@ -37,7 +39,8 @@ def _seconds():
 class Timings:
     """Wall-clock seconds per stage.
 
-    ``total_s`` is sample + index + coarse + register (``coarse_s``: the coarse
+    ``total_s`` is sample + index + scale + coarse + register (``scale_s``:
+    measuring the point spacing, regpipe.kit.scale; ``coarse_s``: the coarse
     stage, None without one; ``register_s`` is the fine registrar's).  ``warmup_s``, outside it, is
     what warming the components up cost before the timed stages (compiling
     kernels on a process's first run; 0.0 once warm): see regpipe.kit.warmup.
@@ -51,8 +54,39 @@ class Timings:
     total_s: float | None = _seconds()
     warmup_s: float | None = _seconds()
     coarse_s: float | None = _seconds()
+    scale_s: float | None = _seconds()
 
 
+@attrs.frozen
+class Chosen:
+    """What a run chose from the data: the clouds' scale, and each stage's parameters set from it.
+
+    ``registrar`` and ``coarse`` map a parameter's name to the value the stage's ``scaled`` gave it
+    (regpipe.kit.scale); parameters given explicitly are not in them.
+    """
+
+    scale: DataScale
+    registrar: dict[str, Any] = attrs.field(factory=dict)
+    coarse: dict[str, Any] = attrs.field(factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**attrs.asdict(self.scale), "registrar": dict(self.registrar), "coarse": dict(self.coarse)}
+
+
+@attrs.frozen
+class Score:
+    """Fitness and rmse of an estimate as the pipeline measures them, the same way for every registrar.
+
+    ``fitness`` is the fraction of the (sampled) source points whose nearest target point lies within
+    ``bound``, ``inlier_rmse`` the RMS distance over those.  ``bound`` is the fine registrar's own
+    correspondence bound where it has a finite one, else (``derived``) BOUND_SPACINGS point spacings: with no
+    bound every point "pairs", and a registration 160 degrees off would score fitness 1.
+    """
+
+    fitness: float
+    inlier_rmse: float
+    bound: float
+    derived: bool
 @attrs.frozen
 class RunReport:
     """Everything one run produced; errors are None without ground truth, ``coarse*`` None without a coarse stage."""
@@ -65,6 +99,8 @@ class RunReport:
     history_errors: tuple[PoseError, ...] | None
     coarse: RegistrationResult | None = None  # the coarse stage's estimate, where the fine registrar started
     coarse_error: PoseError | None = None
+    chosen: Chosen | None = None  # the scale and the parameters chosen from it (None: nothing measured)
+    score: Score | None = None  # fitness and rmse within a bound, measured by the pipeline
 
 
 @attrs.define(init=False)
@@ -153,15 +189,20 @@ class Pipeline:
         if self._uses_index():
             index = _checked_build(self.index, sampled_target.points)
             t2 = time.perf_counter()
-        coarse, t_coarse = None, t2  # the stages' times add up to total_s exactly
-        if self.coarse is not None:
-            coarse = self.coarse.register(sampled_source, sampled_target, initial, _index_for(self.coarse, index))
-            _check_result(self.coarse, coarse)
+        scale = DataScale.measure(sampled_source, sampled_target, index)
+        coarse_stage, registrar = (None if self.coarse is None else scaled(self.coarse, scale)), scaled(self.registrar, scale)
+        chosen = Chosen(scale, chosen_values(self.registrar, registrar), chosen_values(self.coarse, coarse_stage))
+        t_scale = time.perf_counter()
+        coarse, t_coarse = None, t_scale  # the stages' times add up to total_s exactly
+        if coarse_stage is not None:
+            coarse = coarse_stage.register(sampled_source, sampled_target, initial, _index_for(coarse_stage, index))
+            _check_result(coarse_stage, coarse)
             initial = coarse.transform
             t_coarse = time.perf_counter()
-        result = self.registrar.register(sampled_source, sampled_target, initial, _index_for(self.registrar, index))
+        result = registrar.register(sampled_source, sampled_target, initial, _index_for(registrar, index))
         t3 = time.perf_counter()
-        _check_result(self.registrar, result)
+        _check_result(registrar, result)
+        score = _score(result.transform, sampled_source, sampled_target, index, registrar, scale)
         error = history_errors = coarse_error = None
         if ground_truth is not None:
             scale, centre = target.diagonal, source.points.mean(axis=0)
@@ -170,7 +211,7 @@ class Pipeline:
             if coarse is not None:
                 coarse_error = pose_error(coarse.transform, ground_truth, scale, centre)
         timings = Timings(t1 - t0, t2 - t1, t3 - t_coarse, t3 - t0, warmup_s,
-                          coarse_s=None if coarse is None else t_coarse - t2)
+                          coarse_s=None if coarse is None else t_coarse - t_scale, scale_s=t_scale - t2)
         return RunReport(
             result=result,
             timings=timings,
@@ -180,7 +221,23 @@ class Pipeline:
             history_errors=history_errors,
             coarse=coarse,
             coarse_error=coarse_error,
+            chosen=chosen,
+            score=score,
         )
+
+
+def _score(transform: RigidTransform, source: PointCloud, target: PointCloud, index, registrar: Registrar,
+           scale: DataScale) -> Score:
+    """The estimate's fitness and rmse within the registrar's finite bound, else the data's (see Score)."""
+    own = getattr(registrar, "max_correspondence_distance", None)
+    derived = not (isinstance(own, (int, float)) and not isinstance(own, bool) and 0 < own < float("inf"))
+    bound = scale.length(BOUND_SPACINGS) if derived else float(own)
+    if index is None:
+        index = KDTreeIndex().build(target.points)
+    distances, _ = nearest(index, transform.apply(source.points), bound)
+    close = np.isfinite(distances)
+    rmse = float(np.sqrt(np.mean(distances[close] ** 2))) if close.any() else 0.0
+    return Score(float(close.mean()), rmse, bound, derived)
 
 
 def _checked_build(index: NeighborIndex, points: np.ndarray):

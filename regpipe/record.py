@@ -10,7 +10,8 @@ One frozen attrs type defines every key, once:
 - written once, by :meth:`RunRecord.to_dict` (``regpipe run --json``, each line of results.jsonl);
 - read back once, by :meth:`RunRecord.from_dict`, which names the first bad key
   (``history[0].rotation_error_deg must be a number or null, got []``) and reads records of earlier versions:
-  a key added since (``transform``, ``fingerprint``, ``recall``, ``correspondence_rmse``, history
+  a key added since (``transform``, ``fingerprint``, ``recall``, ``correspondence_rmse``, ``fitness_bound``,
+  ``chosen``, ``timings.scale_s``, history
   ``correspondences``, ``timings.warmup_s``) reads as null; a key it does not know is left out.
 
 No number in a record is NaN or Infinity: each number field turns a non-finite value into None when the record is
@@ -193,6 +194,20 @@ class CoarseStage:
                    translation_error_rel=None if error is None else error.translation_rel)
 
 
+def _is_scalar_object(value) -> bool:
+    return isinstance(value, dict) and all(isinstance(k, str) for k in value) and all(
+        v is None or isinstance(v, (str, bool)) or _is_finite_number(v) for v in value.values())
+
+
+def _is_chosen(value) -> bool:
+    """What Chosen.to_dict writes: the scale's numbers and, per stage, the parameters chosen."""
+    return (isinstance(value, dict) and all(_is_finite_number(value.get(k)) for k in SCALE_KEYS)
+            and all(_is_scalar_object(value.get(stage, {})) for stage in ("registrar", "coarse")))
+
+
+SCALE_KEYS = ("spacing", "source_spacing", "diagonal")
+CHOSEN = Kind(_is_chosen, "an object with spacing, source_spacing, diagonal and the registrar's and coarse stage's "
+                          "chosen parameters")
 _COARSE_JSON = Kind(lambda v: isinstance(v, dict), "an object")
 COARSE = Kind(lambda v: isinstance(v, CoarseStage), "CoarseStage")
 
@@ -214,7 +229,8 @@ class RunRecord:
     failed task, ``success``: both errors under the sweep's thresholds, ``recall``: the problem's benchmark
     criterion met, null without a criterion, ground truth or a finished run), the errors against ground truth
     (null without it; ``correspondence_rmse``, the 3DMatch RMSE, also null without an information matrix), the
-    estimate, the sizes, the stage times, ``time_to_accuracy_s`` (the registration time at which
+    estimate, its ``fitness`` and ``inlier_rmse`` within ``fitness_bound`` (the pipeline's score, the same for
+    every registrar), the lengths ``chosen`` from the data, the sizes, the stage times, ``time_to_accuracy_s`` (the registration time at which
     an iteration first met both thresholds), the registrar's ``notes``, the ``coarse`` stage's estimate and errors
     (null without one) and the fine registrar's per-iteration ``history``.
     """
@@ -239,8 +255,10 @@ class RunRecord:
     iterations: int | float | None = _value(NUMBER, "ok")  # registrars that cannot tell give null
     converged: bool | None = _value(BOOL)
     stop_reason: str | None = _value(STRING)
-    fitness: float | None = _number()
+    fitness: float | None = _number()  # within fitness_bound, measured by the pipeline (pipeline.Score)
     inlier_rmse: float | None = _number()
+    fitness_bound: float | None = _number()  # null: the registrar's own figures (records from before scores)
+    chosen: dict | None = _value(CHOSEN)  # the data's scale and the parameters chosen from it (pipeline.Chosen)
     source_points: int | None = _value(COUNT)  # after sampling
     target_points: int | None = _value(COUNT)
     timings: Timings | None = _value(TIMINGS, "ok", read=_read_timings)
@@ -266,7 +284,7 @@ class RunRecord:
         ``criterion`` (its problem's benchmark's, ``Problem.recall``) decides ``recall``; ``information`` (6 x 6,
         ``Problem.information``) and the ground ``truth`` give ``correspondence_rmse``, which the criterion's
         ``rmse`` threshold, if it has one, also judges."""
-        r, e = report.result, report.error
+        r, e, score = report.result, report.error, report.score
         rmse = None
         if information is not None and truth is not None:
             from regpipe.metrics import correspondence_rmse
@@ -290,7 +308,10 @@ class RunRecord:
             translation_error=None if e is None else e.translation,
             translation_error_rel=None if e is None else e.translation_rel, correspondence_rmse=rmse,
             transform=r.transform.tolist(), iterations=r.iterations, converged=r.converged,
-            stop_reason=r.stop_reason, fitness=r.fitness, inlier_rmse=r.inlier_rmse,
+            stop_reason=r.stop_reason, fitness=r.fitness if score is None else score.fitness,
+            inlier_rmse=r.inlier_rmse if score is None else score.inlier_rmse,
+            fitness_bound=None if score is None else score.bound,
+            chosen=None if report.chosen is None else report.chosen.to_dict(),
             source_points=report.source_points, target_points=report.target_points, timings=report.timings,
             time_to_accuracy_s=time_to_accuracy, notes=r.notes,
             coarse=None if report.coarse is None else CoarseStage.of(report.coarse, report.coarse_error),

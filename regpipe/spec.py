@@ -13,6 +13,7 @@ A name two distributions provide is qualified by the distribution's name:
 from __future__ import annotations
 
 import ast
+import math
 import io
 import re
 import tokenize
@@ -48,12 +49,14 @@ MAX_SPEC_LENGTH = 10_000
 
 
 def _literal(node: ast.expr, key: str, text: str) -> Any:
+    if isinstance(node, ast.Name) and node.id == "inf":  # a bound that is off: TOML writes it inf too
+        return math.inf
     try:
         return ast.literal_eval(node)
     except (ValueError, TypeError, RecursionError, MemoryError):  # TypeError: {[1]: 2}, an unhashable key
         raise SpecError(
             f"spec {text!r}: value of {key!r} is not a Python literal "
-            f"(numbers, strings, True/False/None, lists, tuples, dicts)"
+            f"(numbers, inf, strings, True/False/None, lists, tuples, dicts)"
         ) from None
 
 

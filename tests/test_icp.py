@@ -50,7 +50,7 @@ def test_agrees_with_a_plain_reference_loop(bunny):
 
 def test_history_is_complete_and_consistent(bunny):
     truth = rotated(10.0, 0.01, bunny.diagonal, seed=1)
-    result = register(bunny, bunny.transformed(truth))
+    result = register(bunny, bunny.transformed(truth), "icp(max_correspondence_distance=inf)")  # every pair kept
     history = result.history
     assert [h.iteration for h in history] == list(range(result.iterations + 1))
     assert history[0].transform.matrix.tolist() == np.eye(4).tolist()

@@ -3,6 +3,8 @@
 import ast
 from pathlib import Path
 
+import math
+
 import attrs
 import numpy as np
 import pytest
@@ -218,8 +220,9 @@ def test_a_variant_declares_its_parameters_through_the_base_fields():
     component = regpipe.Component("registrar", "half", HalfWeights)
     params = {p.name: p for p in component.params}
     assert params["max_iterations"].default == 30 and params["max_iterations"].doc == "iteration limit"
-    assert set(params) == {"max_correspondence_distance", "max_iterations", "relative_rmse", "relative_fitness",
-                           "min_motion_rel", "max_time_s"}
+    assert set(params) == {"max_correspondence_distance", "initial_correspondence_distance",
+                           "correspondence_spacings", "initial_correspondence_rel", "max_iterations", "relative_rmse",
+                           "relative_fitness", "min_motion_rel", "max_time_s"}
 
 
 def test_collinear_pairs_stop_the_loop_as_degenerate():
@@ -239,11 +242,13 @@ def test_a_two_pose_cycle_stops_as_a_cycle_not_at_the_iteration_limit(pair):
         def update(self, matches):
             return RigidTransform.from_rotvec([0.0, 0.0, next(steps)]).rotation, np.zeros(3)
 
-    result = Alternating(max_iterations=100).register(source, target, RigidTransform.identity(), built)
+    # a fixed bound: a shrinking one would change the pairs under the cycle
+    result = Alternating(max_iterations=100, max_correspondence_distance=math.inf).register(
+        source, target, RigidTransform.identity(), built)
     assert result.stop_reason == "cycle" and result.converged and result.iterations == 2
     poses = [h.transform.matrix for h in result.history]
     np.testing.assert_allclose(poses[2], poses[0], atol=1e-12)  # back where it was two updates before
-    off = Alternating(max_iterations=6, min_motion_rel=0).register(source, target, RigidTransform.identity(), built)
+    off = Alternating(max_iterations=6, min_motion_rel=0, max_correspondence_distance=math.inf).register(source, target, RigidTransform.identity(), built)
     assert off.stop_reason == "max-iterations"  # 0 turns it off, with small-motion
 
 

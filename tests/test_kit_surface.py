@@ -95,13 +95,13 @@ def test_point_to_plane_refuses_shapes_that_leave_a_motion_free(shape):
         points, normals = u * 2.0, u
         if shape == "cylinder":
             points[:, 2] = rng.uniform(-1, 1, 200)
-    with pytest.raises(DegenerateCorrespondences, match="undetermined"):
+    with pytest.raises(DegenerateCorrespondences, match="free"):
         point_to_plane_step(points + 0.01, points, normals)
 
 
 def test_point_to_plane_needs_six_pairs():
     points = np.random.default_rng(4).normal(size=(5, 3))
-    with pytest.raises(DegenerateCorrespondences, match="undetermined"):
+    with pytest.raises(DegenerateCorrespondences, match="free"):
         point_to_plane_step(points, points, points / np.linalg.norm(points, axis=1, keepdims=True))
 
 

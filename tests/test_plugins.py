@@ -236,7 +236,9 @@ def test_declared_parameters_come_from_the_code():
     assert params["max_iterations"].default == 30
     assert params["max_correspondence_distance"].default is None
     assert params["max_iterations"].doc
-    assert regpipe.default_registry().lookup("sampler", "voxel").component.params[0].required
+    voxel = {p.name: p for p in regpipe.default_registry().lookup("sampler", "voxel").component.params}
+    assert voxel["size"].default is None and voxel["points"].default is None  # one of the two, checked when made
+    assert params["max_correspondence_distance"].infinite and not params["max_iterations"].infinite
 
 
 @pytest.mark.slow

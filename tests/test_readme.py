@@ -1,6 +1,7 @@
 """The README's commands are the ones CI runs, and its Python example works."""
 
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -40,3 +41,31 @@ def test_examples_run():
         done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, f"{script.name}: {done.stderr}"
         assert done.stdout.strip()
+
+
+def run_examples():
+    """Each indented ``regpipe run`` command of the README with the verdict line shown under it."""
+    lines = README.splitlines()
+    out = []
+    for i, line in enumerate(lines):
+        if line.startswith("    regpipe run "):
+            verdict = next(v.strip() for v in lines[i + 1:] if v.startswith("    ") and v.strip())
+            out.append((shlex.split(line.strip())[1:], verdict))
+    return out
+
+
+def test_readme_shows_its_run_examples_with_their_verdicts():
+    examples = run_examples()
+    assert len(examples) >= 2
+    assert all(verdict.startswith(("OK: ", "FAILED: ")) for _, verdict in examples)
+
+
+@pytest.mark.parametrize("args, verdict", run_examples(), ids=lambda v: v if isinstance(v, str) else " ".join(v)[:60])
+def test_readme_run_example_ends_as_shown(run_main, args, verdict):
+    done = run_main(*args)
+    assert done.returncode == 0, done.stderr
+    printed = next(line for line in done.stdout.splitlines() if line.startswith(("OK: ", "FAILED: ")))
+    assert printed.split(":")[0] == verdict.split(":")[0], printed
+    shown, got = (float(re.search(r"rotation error ([0-9.e+-]+) deg", text).group(1)) for text in (verdict, printed))
+    # the same run on another machine may sum in another order: the figure, not its last digit
+    assert got == pytest.approx(shown, rel=0.2, abs=0.01), printed

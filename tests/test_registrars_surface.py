@@ -60,8 +60,8 @@ def test_real_scans_register_to_a_tenth_of_a_degree(spec):
 @pytest.mark.parametrize("spec", REGISTRARS)
 def test_history_is_recorded_like_icp(spec, subset):
     truth = rotated(10.0, 0.01, subset.diagonal, seed=1)
-    result = register(f"{spec}(max_iterations=4, relative_rmse=0, relative_fitness=0, min_motion_rel=0)",
-                      subset, subset.transformed(truth))
+    result = register(f"{spec}(max_iterations=4, relative_rmse=0, relative_fitness=0, min_motion_rel=0, "
+                      "max_correspondence_distance=inf)", subset, subset.transformed(truth))  # every pair kept
     assert result.stop_reason == "max-iterations" and result.iterations == 4
     assert [h.iteration for h in result.history] == [0, 1, 2, 3, 4]
     elapsed = [h.elapsed_s for h in result.history]
@@ -93,7 +93,7 @@ def test_shapes_that_leave_a_motion_free_stop_with_a_reason(spec, shape):
     result = register(spec, cloud, cloud.transformed(RigidTransform.from_rotvec([0, 0, 0.01], [0.01, 0, 0])))
     assert result.stop_reason == "degenerate-correspondences" and not result.converged
     assert np.isfinite(result.transform.matrix).all()
-    assert "undetermined" in result.notes or "coincide" in result.notes
+    assert " free " in result.notes or "coincide" in result.notes
 
 
 @pytest.mark.parametrize("spec", REGISTRARS)
@@ -147,9 +147,10 @@ def test_a_normal_radius_keeps_far_points_out_of_the_normals(spec, subset):
     truth = rotated(10.0, 0.01, subset.diagonal, seed=1)
     target = subset.transformed(truth)
     wide = register(f"{spec}(normal_radius={10 * subset.diagonal!r})", subset, target)  # every neighbour within it
-    plain = register(spec, subset, target)
+    plain = register(f"{spec}(normal_radius=inf)", subset, target)
     np.testing.assert_allclose(wide.transform.matrix, plain.transform.matrix, atol=1e-12)
-    tight = register(f"{spec}(normal_radius={1e-6 * subset.diagonal!r})", subset, target)  # no point has 3 neighbours
+    # no point has 3 neighbours within it, and no floor adds any
+    tight = register(f"{spec}(normal_radius={1e-6 * subset.diagonal!r}, normal_min_neighbours=1)", subset, target)
     assert tight.stop_reason == "too-few-correspondences" and tight.fitness == 0.0
     with pytest.raises(SpecError, match="normal_radius"):
         regpipe.create("registrar", f"{spec}(normal_radius=0.0)")

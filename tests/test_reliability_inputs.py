@@ -32,7 +32,7 @@ BROKEN_AT_CHECK = {"hostile-base-check": "Escape: the check escapes on purpose"}
 WORKING = ["hostile-printer", "hostile-exit-factory", "hostile-results"]
 ALL_BUT_CTRL_C = [*BROKEN_AT_LOAD, *BROKEN_AT_CHECK, *WORKING]
 BIG = 10**30  # 31 digits
-LITERALS = "(numbers, strings, True/False/None, lists, tuples, dicts)"
+LITERALS = "(numbers, inf, strings, True/False/None, lists, tuples, dicts)"
 
 
 def hostile_env(*names: str) -> dict:

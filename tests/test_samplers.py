@@ -70,7 +70,7 @@ def test_identity_returns_a_new_cloud_of_the_same_arrays(bunny):
 @pytest.mark.parametrize(
     "spec, message",
     [
-        ("voxel", "'size' is required"),
+        ("voxel", "give exactly one of 'size' and 'points'"),
         ("voxel(size=0)", "> 0"),
         ("voxel(size=-1.0)", "> 0"),
         ("voxel(size='big')", "must be float"),

@@ -215,7 +215,7 @@ def test_pipeline_times_warm_up_apart(bunny):
     second = pipeline.run(source, target)
     assert fresh.calls == 1  # warmed up by the first run only
     for t in (first.timings, second.timings):
-        assert t.warmup_s >= 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.register_s)
+        assert t.warmup_s >= 0 and t.total_s == pytest.approx(t.sample_s + t.index_build_s + t.scale_s + t.register_s)
     assert RunRecord.of(first).to_dict()["timings"]["warmup_s"] == first.timings.warmup_s
 
 

@@ -11,12 +11,18 @@ from __future__ import annotations
 import json
 import sys
 
+import attrs
+import numpy as np
+
 from regpipe import datasets
 from regpipe.cli import clouds, tables
 from regpipe.cli.parser import UsageError
 from regpipe.io import write_cloud
+from regpipe.kit.convergence import rms_motion
+from regpipe.kit.scale import scaled
 from regpipe.metrics import rotation_error_deg
 from regpipe.pipeline import Pipeline
+from regpipe.spec import parse_spec
 from regpipe.record import RunRecord
 from regpipe.transform import RigidTransform, read_published
 
@@ -49,8 +55,80 @@ def cmd_run(args) -> int:
         print(json.dumps(record.to_dict()))
     else:
         _print_run(record)
-        _print_verdict(record, thresholds, coarse=args.coarse is not None, init=args.init is not None)
+        _print_verdict(record, thresholds)
+        name = parse_spec(args.registrar, where="--registrar").name if isinstance(args.registrar, str) else "REGISTRAR"
+        for line in hints(record, Cause.of(report, pipeline, source, name), coarse=args.coarse is not None,
+                          init=args.init is not None):
+            tables.print_line(f"hint: {line}")
     return 1 if args.fail_on_miss and record.success is False else 0
+
+
+@attrs.frozen
+class Cause:
+    """What the hints after a run need beyond its record: the registrar's limits and how the run ended."""
+
+    registrar: str  # the fine registrar's spec name, for the suggested command
+    max_iterations: int | None  # its iteration limit (None: it has none)
+    last_step: float | None  # RMS motion of the source points by the last update (None: fewer than 2 states)
+    coarse_voxel: float | None  # the coarse stage's voxel edge as run (None: no coarse stage, or none to tell)
+
+    @classmethod
+    def of(cls, report, pipeline: Pipeline, source, name: str) -> Cause:
+        history = report.result.history
+        last_step = None
+        if len(history) >= 2:
+            before, after = history[-2].transform, history[-1].transform
+            step = after.compose(before.inverse())
+            moved = before.apply(source.points[:: max(1, len(source) // 10000)])
+            centre, spread = moved.mean(axis=0), np.cov(moved, rowvar=False, bias=True)
+            last_step = float(rms_motion(step.rotation, step.translation, centre, spread))
+        voxel = None
+        if pipeline.coarse is not None and report.chosen is not None:
+            voxel = getattr(scaled(pipeline.coarse, report.chosen.scale), "voxel_size", None)
+        return cls(name, getattr(pipeline.registrar, "max_iterations", None), last_step, voxel)
+
+
+def hints(record: RunRecord, cause: Cause, *, coarse: bool, init: bool) -> list[str]:
+    """What to try after a run that missed (FAILED) or could not tell (no ground truth), by cause.
+
+    In order: a coarse stage that found too few features (its voxel against the point spacing), a registrar
+    that stopped at its iteration limit (how far its last update still moved the points), pairs that leave a
+    motion free (which), a start too far off for a local registrar (a coarse stage).
+    """
+    if record.success is True:
+        return []
+    out = []
+    spacing = None if record.chosen is None else record.chosen["spacing"]
+    c = record.coarse
+    if c is not None and c.stop_reason == "too-few-correspondences":
+        voxel = cause.coarse_voxel
+        if voxel is not None and spacing:
+            out.append(f"the coarse stage found too few features ({c.notes}); its voxel {voxel:.3g} is "
+                       f"{voxel / spacing:.3g} point spacings ({spacing:.3g}): a voxel holds too few points for a "
+                       f"feature, try --coarse \"NAME(voxel_size={2 * voxel:.3g})\"")
+        else:
+            out.append(f"the coarse stage found too few features ({c.notes}): try a coarser voxel_size")
+    if record.stop_reason == "max-iterations":
+        moved = ""
+        if cause.last_step is not None:
+            moved = f" while its last update still moved the points by {cause.last_step:.3g}"
+            if spacing:
+                moved += f" ({cause.last_step / spacing:.3g} point spacings)"
+        more = "" if cause.max_iterations is None else f" (--registrar \"{cause.registrar}(max_iterations={2 * cause.max_iterations})\")"
+        out.append(f"the registrar stopped at its iteration limit ({record.iterations}){moved}, not converged: "
+                   f"raise max_iterations{more}")
+    if record.stop_reason == "degenerate-correspondences":
+        out.append(f"{record.notes or 'the pairs leave a motion free'}: the clouds' shared surface does not pin "
+                   "that motion down; no start fixes it: register clouds that overlap on more varied surfaces")
+    start = record.initial_rotation_deg
+    still_moving = record.stop_reason == "max-iterations"
+    # a registrar still moving at its limit may get there from a few tens of degrees (the Bunny's scans do)
+    far = FAR_START_DEG * (2 if still_moving else 1)
+    if record.success is False and not coarse and start is not None and start > far:
+        better = "a better " if init else ""
+        out.append(f"the start is {start:.3g} deg off; a local registrar needs a start near the answer: add a "
+                   f"coarse stage (--coarse fpfh-gnc) or give {better}--init")
+    return out
 
 
 def _published(path) -> RigidTransform:
@@ -79,7 +157,8 @@ def _print_run(record: RunRecord) -> None:
         ["stop reason", _stopped(record.stop_reason, record.converged)],
         ["iterations", record.iterations],
         ["points (source / target)", f"{record.source_points} / {record.target_points}"],
-        ["fitness", f"{record.fitness:.4f}"],
+        ["fitness", f"{record.fitness:.4f}" + ("" if record.fitness_bound is None
+                                                else f" (source points within {record.fitness_bound:.3g} of the target)")],
         ["inlier rmse", f"{record.inlier_rmse:.6g}"],
     ]
     if record.rotation_error_deg is not None:  # with ground truth
@@ -103,8 +182,18 @@ def _print_run(record: RunRecord) -> None:
                                                                  if t.warmup_s >= 1.0 else "")]]
     console = tables.console()
     console.print(tables.table("regpipe run", ["", "value"], rows))
+    if record.chosen is not None:
+        console.print(chosen_line(record.chosen), highlight=False, soft_wrap=True)
     if record.notes:
         console.print(record.notes)
+
+
+def chosen_line(chosen: dict) -> str:
+    """One line: the point spacing measured and the lengths each stage took from it (Chosen.to_dict)."""
+    parts = [f"{stage} " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
+             for stage, values in (("registrar", chosen["registrar"]), ("coarse", chosen["coarse"])) if values]
+    measured = f"point spacing {chosen['spacing']:.3g} (source {chosen['source_spacing']:.3g}), diagonal {chosen['diagonal']:.3g}"
+    return f"from the data: {measured}; " + ("; ".join(parts) if parts else "nothing left to choose")
 
 
 def _shown(value: float, limit: float) -> str:
@@ -119,8 +208,8 @@ def _shown(value: float, limit: float) -> str:
     return text
 
 
-def _print_verdict(record: RunRecord, thresholds: tuple[float, float], *, coarse: bool, init: bool) -> None:
-    """The line that says whether the estimate met the thresholds (nothing without ground truth), and a hint."""
+def _print_verdict(record: RunRecord, thresholds: tuple[float, float]) -> None:
+    """The line that says whether the estimate met the thresholds (nothing without ground truth)."""
     if record.success is None:
         return
     rotation_limit, translation_limit = thresholds
@@ -141,7 +230,3 @@ def _print_verdict(record: RunRecord, thresholds: tuple[float, float], *, coarse
     else:
         word, rotation_text = "[bold red]FAILED[/]", f"{shown_rotation} deg (limit {rotation_limit:g} deg, {started})"
     tables.print_line(f"rotation error {rotation_text}, {translation}", mark=word)
-    if not record.success and not coarse and start > FAR_START_DEG:
-        better = "a better " if init else ""
-        tables.print_line(f"hint: the start is {start:.3g} deg off; a local registrar needs a start near the "
-                          f"answer: add a coarse stage (--coarse fpfh-gnc) or give {better}--init")

@@ -31,7 +31,8 @@ def table(title: str, columns: list[str], rows: list[list[Any]]):
 
 
 def print_line(text: str, mark: str | None = None) -> None:
-    """One line of plain ``text`` (brackets are not markup), after ``mark:`` (rich markup) when given."""
+    """One line of plain ``text`` (brackets are not markup), after ``mark:`` (rich markup) when given; not broken
+    at the terminal's width (the terminal wraps it; a command in it stays one piece to copy, and to grep)."""
     from rich.markup import escape
 
-    console().print(escape(text) if mark is None else f"{mark}: " + escape(text), highlight=False)
+    console().print(escape(text) if mark is None else f"{mark}: " + escape(text), highlight=False, soft_wrap=True)

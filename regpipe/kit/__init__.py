@@ -4,7 +4,7 @@ regpipe's built-ins use exactly this, and nothing else of regpipe's insides;
 so do the adapters under plugins/.  By concern:
 
 - validators (attrs field validators for parameters): :func:`positive`, :func:`non_negative`,
-  :func:`at_least_one`, :func:`open_unit_interval`, :func:`fraction_below_one`, :func:`point_count`, :func:`seed_value`,
+  :func:`positive_or_infinite`, :func:`at_least_one`, :func:`open_unit_interval`, :func:`fraction_below_one`, :func:`point_count`, :func:`seed_value`,
   :func:`thread_count`, and the bounds :data:`MAX_THREADS`, :data:`MAX_SAMPLE_POINTS`.
 - indexes: :func:`check_target`, :func:`check_points`, :func:`check_max_distance`,
   :func:`check_hint`, :func:`check_k`, :func:`mark_misses` for an index's author; :func:`nearest` (a checked
@@ -63,6 +63,7 @@ from regpipe.kit.validators import (
     open_unit_interval,
     point_count,
     positive,
+    positive_or_infinite,
     seed_value,
     thread_count,
 )
@@ -72,6 +73,6 @@ __all__ = [
     "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
     "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "fraction_below_one", "index_name", "mark_misses", "move_points", "nearest",
-    "non_negative", "open_unit_interval", "point_count", "positive", "rms_motion", "seed_value", "takes_hint",
+    "non_negative", "open_unit_interval", "point_count", "positive", "positive_or_infinite", "rms_motion", "seed_value", "takes_hint",
     "thread_count",
 ]

@@ -88,6 +88,30 @@ def try_fit_from_moments(source_mean, target_mean, covariance):
 PLANE_CONDITION_TOL = 1e-10
 
 
+def free_motion(direction: np.ndarray, centre: np.ndarray) -> str:
+    """In words, the motion a linearised step's null direction (rotation vector, translation about ``centre``) is.
+
+    Rotation components count per radian, translations per unit length at the points' own distance from
+    ``centre`` being about one unit: so a direction is called a translation, a rotation or both (a screw) by
+    which part dominates, 10 to 1.
+    """
+    omega, v = direction[:3], direction[3:]
+    turn, shift = float(np.linalg.norm(omega)), float(np.linalg.norm(v))
+
+    def axis(u: np.ndarray) -> str:
+        u = u / np.linalg.norm(u)
+        u = -u if u[np.argmax(np.abs(u))] < 0 else u
+        return "(" + ", ".join(f"{c:.2f}" for c in u + 0.0) + ")"
+
+    if shift > 10 * turn:
+        return f"translation along {axis(v)}"
+    through = centre + np.cross(omega, v) / turn ** 2  # the closest point of the axis to the centre
+    where = "(" + ", ".join(f"{c:.3g}" for c in through + 0.0) + ")"
+    if turn > 10 * shift or abs(np.dot(omega, v)) < 0.1 * turn * shift:
+        return f"rotation about the axis {axis(omega)} through {where}"
+    return f"a screw motion about {axis(omega)} through {where}"
+
+
 def solve_linearised(
     a: np.ndarray, b: np.ndarray, centre: np.ndarray, constraints: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -98,11 +122,13 @@ def solve_linearised(
     Raises DegenerateCorrespondences when ``constraints`` (default ``a``: the
     normal equations of what the surfaces pin down) leaves a motion undetermined.
     """
-    eigenvalues = np.linalg.eigvalsh(a if constraints is None else constraints)
+    eigenvalues, eigenvectors = np.linalg.eigh(a if constraints is None else constraints)
     if not (np.isfinite(eigenvalues).all() and eigenvalues[-1] > 0):
         raise DegenerateCorrespondences("all correspondences coincide")
     if eigenvalues[0] <= PLANE_CONDITION_TOL * eigenvalues[-1]:
-        raise DegenerateCorrespondences("the correspondences leave a motion undetermined (a plane, sphere or cylinder)")
+        free = free_motion(eigenvectors[:, 0], centre)
+        raise DegenerateCorrespondences(f"the correspondences leave {free} free (the shared surface is a plane, "
+                                        "sphere or cylinder there)")
     x = np.linalg.solve(a, b)
     rotation = _rotation_from_vector(x[:3])
     translation = x[3:] + centre - rotation @ centre  # the step about the centre, written about the origin

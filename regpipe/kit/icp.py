@@ -31,13 +31,18 @@ from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget,
                                      rms_motion)
 from regpipe.kit.index_checks import index_name, nearest
-from regpipe.kit.validators import at_least_one, non_negative, positive
+from regpipe.kit.scale import BOUND_SPACINGS, DataScale
+from regpipe.kit.validators import at_least_one, non_negative, positive, positive_or_infinite
 from regpipe.protocols import BuiltIndex
 from regpipe.result import IterationRecord, RegistrationResult
 from regpipe.transform import RigidTransform
 
 #: Fewest pairs that determine a rigid motion.
 MIN_PAIRS = 3
+#: An update that moves the points by less than this fraction of the correspondence bound has settled at it:
+#: the bound halves (ICPLoop.next_bound).  Measured on real pairs (docs/registrars.md): halving only at
+#: convergence runs out of iterations; following the motion closely loses a far start's pairs.
+SETTLE_FRACTION = 0.05
 
 
 @njit(parallel=True, cache=True)
@@ -60,6 +65,7 @@ class Pairing:
     index: BuiltIndex  # built on them
     hint: np.ndarray | None  # last iteration's rows, None at iteration 0
     prepared: Any = None  # what prepare() returned
+    bound: float | None = None  # this iteration's correspondence bound (None: none)
 
 
 @attrs.frozen
@@ -92,16 +98,44 @@ class Matches:
 class ICPLoop:
     """Base class of ICP registrars: the loop, its parameters and stopping rules; subclasses choose pairs and fit.
 
+    Pairs farther apart than the correspondence bound are rejected.  The
+    bound starts at ``initial_correspondence_distance`` and shrinks as the
+    estimate settles (:meth:`next_bound`), down to
+    ``max_correspondence_distance``: wide enough at first to pull a start a
+    few degrees off into place, tight at the end, where only pairs on the
+    shared surface should count.  Left unset, both come from the data
+    (:meth:`scaled`): the end bound ``correspondence_spacings`` point
+    spacings, the start ``initial_correspondence_rel`` of the target's
+    diagonal.  A ``max_correspondence_distance`` given alone is a fixed bound;
+    ``inf`` keeps every pair.
+
     Stops at the first of: rmse and fitness change by less than their relative
     tolerances; an update moves the source points by less than
     ``min_motion_rel`` times the target diagonal (RMS); two updates bring them
     back within that of where they were (a cycle); ``max_iterations``;
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3
-    pairs, or pairs that do not determine a motion (not converged).
+    pairs, or pairs that do not determine a motion (not converged).  The
+    first three count only once the bound has shrunk to its end.
     """
 
     max_correspondence_distance: float | None = attrs.field(
-        default=None, validator=positive, metadata={"doc": "reject pairs farther apart (None: keep all)"}
+        default=None, validator=positive_or_infinite,
+        metadata={"infinite": True, "doc": "reject pairs farther apart, at the end (None: correspondence_spacings x the point "
+                         "spacing; inf: keep all)"},
+    )
+    initial_correspondence_distance: float | None = attrs.field(
+        default=None, validator=positive_or_infinite,
+        metadata={"infinite": True, "doc": "the bound at the start, shrunk as the estimate settles down to "
+                         "max_correspondence_distance (None: max_correspondence_distance when that is given, else "
+                         "initial_correspondence_rel x the target diagonal)"},
+    )
+    correspondence_spacings: float = attrs.field(
+        default=BOUND_SPACINGS, validator=positive,
+        metadata={"doc": "the end bound in point spacings, when max_correspondence_distance is None"},
+    )
+    initial_correspondence_rel: float = attrs.field(
+        default=0.1, validator=positive,
+        metadata={"doc": "the start bound as a fraction of the target diagonal, when neither bound is given"},
     )
     max_iterations: int = attrs.field(default=30, validator=at_least_one, metadata={"doc": "iteration limit"})
     relative_rmse: float = attrs.field(default=1e-6, validator=non_negative, metadata={"doc": "rmse change to stop"})
@@ -133,7 +167,7 @@ class ICPLoop:
     def match(self, pairing: Pairing) -> Matches:
         """Pair each moved source point with its nearest target point within the distance bound, then weigh."""
         moved, target, index = pairing.moved, pairing.target, pairing.index
-        distances, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
+        distances, rows = nearest(index, moved, pairing.bound, pairing.hint)
         check_rows(index, rows, len(target))
         matches = Matches(rows, 0, 0.0, moved, target, distances)
         weights = self.weigh(matches)
@@ -169,6 +203,32 @@ class ICPLoop:
         )
         return rules + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
 
+    def scaled(self, scale: DataScale) -> ICPLoop:
+        """This registrar with its unset lengths chosen from the data (regpipe.kit.scale); given ones kept."""
+        if self.max_correspondence_distance is not None:  # given: the start bound is the given one, or the same
+            return self
+        end = scale.length(self.correspondence_spacings)
+        start = self.initial_correspondence_distance
+        if start is None:
+            start = max(self.initial_correspondence_rel * scale.diagonal, end)
+            return attrs.evolve(self, max_correspondence_distance=end, initial_correspondence_distance=start)
+        return attrs.evolve(self, max_correspondence_distance=end)
+
+    def unscaled(self) -> bool:
+        """Whether a length is still to be chosen from the data (then ``register`` measures the scale itself)."""
+        return self.max_correspondence_distance is None
+
+    def next_bound(self, bound: float, previous: State, state: State, settled: bool) -> float:
+        """The correspondence bound of the next iteration, never below max_correspondence_distance.
+
+        Once the estimate settles at this bound (``settled``: a converging rule fired) or its last update moved
+        the points by less than SETTLE_FRACTION of it, the bound halves, or drops to three times the pairs'
+        rmse where that is less (a start already at the answer need not halve its way down).
+        """
+        if settled or state.motion < SETTLE_FRACTION * bound:
+            return max(min(bound / 2.0, 3.0 * state.rmse), self.max_correspondence_distance)
+        return bound
+
     # the loop ---------------------------------------------------------------------------------------------
     def register(
         self, source: PointCloud, target: PointCloud, initial: RigidTransform, index: BuiltIndex | None
@@ -179,8 +239,12 @@ class ICPLoop:
         source.require(MIN_PAIRS, f"{name} (source)")
         target.require(MIN_PAIRS, f"{name} (target)")
         start = time.perf_counter()
+        if self.unscaled():
+            return self.scaled(DataScale.measure(source, target, index)).register(source, target, initial, index)
         src, dst = source.points, target.points
         rules = self.stopping_rules(target)
+        end_bound = self.max_correspondence_distance
+        bound = max(end_bound, self.initial_correspondence_distance or end_bound)
         prepared = self.prepare(source, target, index)
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
         # The source's centroid and covariance, moved along with it, give every update's motion without a pass
@@ -194,7 +258,8 @@ class ICPLoop:
         def measure(iteration: int, motion: float = 0.0, returned: float = math.inf) -> tuple[State, Matches]:
             nonlocal hint
             move_points(src, rotation, translation, moved)
-            matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, prepared))
+            matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, prepared,
+                                         None if math.isinf(bound) else bound))
             hint = matches.rows
             fitness = matches.count / len(src)
             transform = RigidTransform.from_rotation_translation(rotation, translation)
@@ -203,6 +268,7 @@ class ICPLoop:
             return State(iteration, matches.rmse, fitness, motion, elapsed, returned), matches
 
         state, matches = measure(0)
+        shrinks = 0
         last_pose = None  # the pose before the latest update
         stop_reason, note = None, ""
         while stop_reason is None:
@@ -226,7 +292,17 @@ class ICPLoop:
                 stop_reason = rule(previous, state)
                 if stop_reason:
                     break
+            if bound > end_bound and (stop_reason is None or stop_reason.converged):
+                # settled (or not yet) at a wider bound than the end one: go on, with a bound that may shrink
+                wider, bound = bound, self.next_bound(bound, previous, state, stop_reason is not None)
+                if bound < end_bound * (1 + 1e-12):
+                    bound = end_bound
+                shrinks += bound < wider
+                stop_reason = None
         last = history[-1]
+        if shrinks:
+            note = "; ".join(filter(None, [f"bound {max(end_bound, self.initial_correspondence_distance):.3g} shrunk {shrinks} "
+                                           f"times to {bound:.3g}", note]))
         return RegistrationResult(
             transform=last.transform,
             converged=stop_reason.converged,
@@ -245,7 +321,8 @@ class ICPLoop:
         cloud = tiny_cloud()
         target = PointCloud(moved(cloud))
         # every pair kept whatever the user's bound, so the fit and the motion test run too
-        short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=None)
+        short = attrs.evolve(self, max_iterations=2, max_time_s=None, max_correspondence_distance=math.inf,
+                             initial_correspondence_distance=math.inf)
         short.register(cloud, target, RigidTransform.identity(), reference_index(target.points))
 
 

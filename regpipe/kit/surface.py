@@ -9,6 +9,7 @@ from the cloud when it has them, else from PCA over any index's ``query_knn``
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import attrs
@@ -21,7 +22,8 @@ from regpipe.kit.icp import ICPLoop, Matches
 from regpipe.kit.index_checks import index_name
 from regpipe.kit.normals import pca_normals
 from regpipe.kit.robust import KERNEL_IDS, KERNELS
-from regpipe.kit.validators import at_least_one, positive
+from regpipe.kit.scale import DataScale
+from regpipe.kit.validators import at_least_one, positive, positive_or_infinite
 from regpipe.protocols import BuiltIndex
 
 __all__ = ["Kernel", "Normals", "PlaneMatches", "SurfaceICP", "target_normals"]
@@ -73,12 +75,36 @@ class SurfaceICP(ICPLoop):
     )
     normal_neighbours: int = attrs.field(
         default=20, validator=at_least_one,
-        metadata={"doc": "neighbours for each normal (PCA), for clouds without normals of their own"},
+        metadata={"doc": "most neighbours for each normal (PCA), for clouds without normals of their own"},
     )
     normal_radius: float | None = attrs.field(
-        default=None, validator=positive,
-        metadata={"doc": "only neighbours this close count for a normal (None: the nearest, however far)"},
+        default=None, validator=positive_or_infinite,
+        metadata={"infinite": True, "doc": "neighbours beyond this count for a normal only to reach normal_min_neighbours (None: "
+                         "normal_spacings x the point spacing; inf: the nearest normal_neighbours, however far)"},
     )
+    normal_spacings: float = attrs.field(
+        default=2.5, validator=positive,
+        metadata={"doc": "normal_radius in point spacings, when it is None"},
+    )
+    normal_min_neighbours: int = attrs.field(
+        default=10, validator=at_least_one,
+        metadata={"doc": "fewest neighbours for a normal, however far (a sparse cloud still gets planar patches)"},
+    )
+
+    def scaled(self, scale: DataScale) -> SurfaceICP:
+        """As ICPLoop.scaled, and the normals' radius from the point spacing when unset."""
+        out = super().scaled(scale)
+        if self.normal_radius is None:
+            out = attrs.evolve(out, normal_radius=scale.length(self.normal_spacings))
+        return out
+
+    def unscaled(self) -> bool:
+        return super().unscaled() or self.normal_radius is None
+
+    def _neighbourhood(self) -> tuple[int, float | None, int]:
+        """(most neighbours, radius or None, fewest neighbours), as target_normals takes them."""
+        radius = None if self.normal_radius is None or math.isinf(self.normal_radius) else float(self.normal_radius)
+        return self.normal_neighbours, radius, self.normal_min_neighbours
 
     def _kernel(self) -> tuple[int, float]:
         """The kernel's number and scale, as the compiled passes take them."""
@@ -88,11 +114,12 @@ class SurfaceICP(ICPLoop):
         return solve_linearised(matches.system, matches.rhs, matches.centre, matches.constraints)
 
 
-def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radius: float | None = None) -> Normals:
+def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radius: float | None = None,
+                   min_neighbours: int = 0) -> Normals:
     """The target's own normals (made unit length), or PCA normals over its ``neighbours`` nearest points.
 
-    With ``radius``, only neighbours within it count (Open3D's hybrid search); a point with fewer than 3 has no
-    normal, and its pairs are dropped.
+    With ``radius``, only neighbours within it count (Open3D's hybrid search), except that the nearest
+    ``min_neighbours`` always do; a point with fewer than 3 has no normal, and its pairs are dropped.
     """
     if target.normals is not None:
         lengths = np.linalg.norm(target.normals, axis=1)
@@ -104,6 +131,13 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radiu
     if query_knn is None:
         raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
                          "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
-    _, rows = query_knn(target.points, min(neighbours, len(target)), radius)
+    k = min(neighbours, len(target))
+    if radius is None or min_neighbours <= 0:
+        _, rows = query_knn(target.points, k, radius)
+    else:
+        distances, rows = query_knn(target.points, k)
+        far = distances > radius
+        far[:, :min(min_neighbours, k)] = False
+        rows = np.where(far, -1, rows)
     vectors, valid = pca_normals(target.points, rows)
     return Normals(vectors, valid)

@@ -16,6 +16,12 @@ def positive(instance, attribute, value) -> None:
         raise ValueError(f"parameter {attribute.name!r} must be a finite number > 0, got {value!r}")
 
 
+def positive_or_infinite(instance, attribute, value) -> None:
+    """> 0, infinity allowed (a bound that is off), NaN not."""
+    if value is not None and not (value > 0):
+        raise ValueError(f"parameter {attribute.name!r} must be a number > 0 (inf: no bound), got {value!r}")
+
+
 def non_negative(instance, attribute, value) -> None:
     if value is not None and not (math.isfinite(value) and value >= 0):
         raise ValueError(f"parameter {attribute.name!r} must be a finite number >= 0, got {value!r}")

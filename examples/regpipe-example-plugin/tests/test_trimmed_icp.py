@@ -53,17 +53,19 @@ def test_recovers_an_exact_moved_copy():
 def test_partial_overlap_with_outliers_is_much_more_accurate_than_plain_icp(seed):
     source, target, truth, overlap = partial_overlap(seed)
     assert 0.6 < overlap < 0.75  # what the cuts were made for
-    plain = angle_to(truth, register("icp(max_iterations=100)", source, target))
+    # without a distance bound (inf): the default bound, shrinking to 3 point spacings, rejects outliers too
+    plain = angle_to(truth, register("icp(max_iterations=100, max_correspondence_distance=inf)", source, target))
     # the true overlap, and an underestimate (trimming more than needed is the safe side)
     for guess in (overlap, 0.9 * overlap):
-        trimmed = register(f"example-trimmed-icp(overlap={guess:.4f}, max_iterations=100)", source, target)
+        trimmed = register(f"example-trimmed-icp(overlap={guess:.4f}, max_iterations=100, "
+                           "max_correspondence_distance=inf)", source, target)
         assert trimmed.converged, trimmed.stop_reason
         error = angle_to(truth, trimmed)
         # measured (seeds 0-2): plain ICP 5.1 to 7.6 degrees off, trimmed ICP 2e-14 degrees with either overlap
         assert error < 0.01 and plain > 1.0, (error, plain)
 
 
-@pytest.mark.parametrize("bound", [None, 0.01])
+@pytest.mark.parametrize("bound", [None, 0.01, "inf"])
 def test_overlap_one_is_plain_icp(bound):
     source, target, _, _ = partial_overlap(0)
     options = f"max_iterations=100, max_correspondence_distance={bound}"

@@ -20,6 +20,7 @@ from regpipe.kit import (
     positive,
 )
 from regpipe.kit.kdtree import KDTreeIndex
+from regpipe.kit.scale import DataScale
 from regpipe.kit.warmup import moved, tiny_cloud
 from regpipe.protocols import BuiltIndex
 from regpipe.result import RegistrationResult
@@ -65,9 +66,13 @@ class CoarseRegistrar:
     uses_index = False  # a class attribute, not a parameter: the pipeline builds no index
 
     voxel_size: float | None = attrs.field(default=None, validator=positive, metadata={
-        "doc": "voxel edge for downsampling, in target units (None: voxel_size_rel x the target's diagonal)"})
+        "doc": "voxel edge for downsampling, in target units (None: the larger of voxel_size_rel x the target's "
+               "diagonal and voxel_spacings x the point spacing)"})
     voxel_size_rel: float = attrs.field(default=0.01, validator=open_unit_interval, metadata={
         "doc": "voxel edge as a fraction of the target's bounding-box diagonal, when voxel_size is None"})
+    voxel_spacings: float = attrs.field(default=2.0, validator=positive, metadata={
+        "doc": "fewest point spacings in a voxel edge, when voxel_size is None (a sparse cloud's voxels must "
+               "hold points for its features to have neighbours)"})
     normal_neighbours: int = attrs.field(default=30, validator=at_least_one, metadata={
         "doc": "most neighbours for each PCA normal"})
     normal_radius_voxels: float = attrs.field(default=2.0, validator=positive, metadata={
@@ -88,8 +93,12 @@ class CoarseRegistrar:
     distance_voxels: float = attrs.field(default=1.5, validator=positive, metadata={
         "doc": "inlier threshold in voxels, when max_correspondence_distance is None"})
 
-    def voxel(self, target: PointCloud) -> float:
-        return float(self.voxel_size) if self.voxel_size is not None else self.voxel_size_rel * target.diagonal
+    def scaled(self, scale: DataScale) -> CoarseRegistrar:
+        """This registrar with its voxel chosen from the data when unset (regpipe.kit.scale)."""
+        if self.voxel_size is not None:
+            return self
+        voxel = max(self.voxel_size_rel * scale.diagonal, scale.length(self.voxel_spacings))
+        return attrs.evolve(self, voxel_size=voxel) if 0 < voxel < math.inf else self
 
     def threshold(self, voxel: float) -> float:
         if self.max_correspondence_distance is not None:
@@ -102,7 +111,11 @@ class CoarseRegistrar:
     def register(self, source: PointCloud, target: PointCloud, initial: RigidTransform,
                  index: BuiltIndex | None) -> RegistrationResult:
         start = time.perf_counter()
-        voxel = self.voxel(target)
+        if self.voxel_size is None and len(source) and len(target):
+            measured = self.scaled(DataScale.measure(source, target))
+            if measured.voxel_size is not None:
+                return measured.register(source, target, initial, index)
+        voxel = 0.0 if self.voxel_size is None else float(self.voxel_size)
         if not (len(source) >= MIN_CORRESPONDENCES and len(target) >= MIN_CORRESPONDENCES
                 and voxel > 0.0 and source.diagonal > 0.0):
             return self._stop(StopReason.TOO_FEW_CORRESPONDENCES, "too few points, or all points at one place")
@@ -145,6 +158,6 @@ class CoarseRegistrar:
     def warm_up(self) -> None:
         """Register the tiny warm-up cloud against a moved copy, compiling every kernel (regpipe.kit.warmup)."""
         cloud = tiny_cloud()
-        short = attrs.evolve(self, voxel_size=None, voxel_size_rel=0.05, max_correspondence_distance=None,
+        short = attrs.evolve(self, voxel_size=0.05 * cloud.diagonal, max_correspondence_distance=None,
                              max_iterations=200)
         short.register(cloud, PointCloud(moved(cloud, 40.0, 0.1)), RigidTransform.identity(), None)

@@ -143,12 +143,12 @@ class GeneralizedICP(SurfaceICP):
     )
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> BothNormals:
-        return BothNormals(own_normals(source, self.normal_neighbours, self.normal_radius),
-                           target_normals(target, index, self.normal_neighbours, self.normal_radius))
+        return BothNormals(own_normals(source, *self._neighbourhood()),
+                           target_normals(target, index, *self._neighbourhood()))
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared
-        _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
+        _, rows = nearest(index, moved, pairing.bound, pairing.hint)
         centre = moved[0] if len(moved) else np.zeros(3)
         system, rhs, count, squared, constraints, bad = _gicp_system(
             moved, target, normals.source.vectors, normals.source.valid, normals.target.vectors,
@@ -160,10 +160,10 @@ class GeneralizedICP(SurfaceICP):
         return PlaneMatches(rows, int(count), rmse, system=system, rhs=rhs, centre=centre, constraints=constraints)
 
 
-def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None) -> Normals:
+def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None, min_neighbours: int = 0) -> Normals:
     """A cloud's own normals, or PCA normals over a kd-tree of its points (the source has no index of its own)."""
     return target_normals(cloud, None if cloud.normals is not None else KDTreeIndex().build(cloud.points),
-                          neighbours, radius)
+                          neighbours, radius, min_neighbours)
 
 
 @hookimpl

@@ -92,7 +92,7 @@ class PointToPointICP(ICPLoop):
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index = pairing.moved, pairing.target, pairing.index
-        _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
+        _, rows = nearest(index, moved, pairing.bound, pairing.hint)
         # the moments about a point near the clouds: precision far from the origin
         centre = moved[0] if len(moved) else np.zeros(3)
         moments, count, bad = _pair_moments(moved, target, rows, centre)

@@ -86,11 +86,11 @@ class PointToPlaneICP(SurfaceICP):
     """
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Normals:
-        return target_normals(target, index, self.normal_neighbours, self.normal_radius)
+        return target_normals(target, index, *self._neighbourhood())
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, prepared = pairing.moved, pairing.target, pairing.index, pairing.prepared
-        _, rows = nearest(index, moved, self.max_correspondence_distance, pairing.hint)
+        _, rows = nearest(index, moved, pairing.bound, pairing.hint)
         centre = moved[0] if len(moved) else np.zeros(3)
         system, rhs, count, squared, bad = _plane_system(
             moved, target, prepared.vectors, prepared.valid, rows, centre, *self._kernel())

@@ -33,8 +33,8 @@ Cases (``--only``, a comma list of these names or prefixes of them, e.g. ``--onl
 
 Contenders:
 
-- regpipe with no parameters: ``Pipeline()`` (icp), ``Pipeline(registrar="icp-plane")``,
-  ``Pipeline(registrar="gicp")``, each ``.run(source, target, initial=..., ground_truth=...)``: whatever regpipe's
+- regpipe with no parameters: ``Pipeline()`` (icp-plane, the default), and ``Pipeline(registrar="icp")`` and
+  ``Pipeline(registrar="gicp")``, no parameter of theirs given, each ``.run(source, target, initial=..., ground_truth=...)``: whatever regpipe's
   defaults are when this runs is what is measured.  Time: the report's ``total_s`` (sampling, index build, coarse,
   registration) less ``coarse_s``; the numba warm-up (``timings.warmup_s``) is apart and not counted.
 - Open3D "documented defaults" (Open3D 0.20, o3d.pipelines.registration): ``registration_icp`` and
@@ -319,8 +319,8 @@ def small_gicp_run(kind: str, tuned: bool):
 
 
 CONTENDERS = {
-    "regpipe Pipeline() [icp]": ("regpipe", regpipe_run({})),
-    "regpipe icp-plane": ("regpipe", regpipe_run({"registrar": "icp-plane"})),
+    "regpipe icp": ("regpipe", regpipe_run({"registrar": "icp"})),
+    "regpipe Pipeline() [icp-plane]": ("regpipe", regpipe_run({})),
     "regpipe gicp": ("regpipe", regpipe_run({"registrar": "gicp"})),
     "Open3D p2p default": ("open3d", open3d_run("point", False)),
     "Open3D p2l default": ("open3d", open3d_run("plane", False)),

@@ -13,7 +13,7 @@ from regpipe.errors import InputError, PluginError, one_line
 from regpipe.metrics import PoseError, pose_error
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
-from regpipe.result import RegistrationResult, finite_or_none
+from regpipe.result import RegistrationResult, finite_or_none, json_safe
 from regpipe.transform import RigidTransform
 from regpipe.kit.index_checks import nearest, takes_hint
 from regpipe.kit.kdtree import KDTreeIndex
@@ -21,8 +21,10 @@ from regpipe.kit.scale import BOUND_SPACINGS, DataScale, chosen_values, scaled
 from regpipe.kit.warmup import warm_up
 
 
-#: What a pipeline is made of when a part is not named (the fastest exact index: docs/indexes.md).
-DEFAULT_SAMPLER, DEFAULT_INDEX, DEFAULT_REGISTRAR = "identity", "warm-kdtree", "icp"
+#: What a pipeline is made of when a part is not named: the fastest exact index (docs/indexes.md) and
+#: point-to-plane ICP, which with lengths from the data registers the real pairs of docs/registrars.md where
+#: point-to-point lags (sparse or partial scans).
+DEFAULT_SAMPLER, DEFAULT_INDEX, DEFAULT_REGISTRAR = "identity", "warm-kdtree", "icp-plane"
 
 
 def _non_negative_seconds(instance, attribute, value) -> None:
@@ -70,7 +72,8 @@ class Chosen:
     coarse: dict[str, Any] = attrs.field(factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return {**attrs.asdict(self.scale), "registrar": dict(self.registrar), "coarse": dict(self.coarse)}
+        """JSON data; a length chosen as inf (clouds with no extent: no bound) is null."""
+        return json_safe({**attrs.asdict(self.scale), "registrar": dict(self.registrar), "coarse": dict(self.coarse)})
 
 
 @attrs.frozen

@@ -351,7 +351,8 @@ def test_defaults_and_spellings_do_not_change_a_fingerprint():
     assert voxel == _print(pipelines={"a": {"sampler": "voxel(size=1.0)"}})  # an integer for a float
     assert (_print(pipelines={"a": {"sampler": "random(n=5, ratio=None)"}})
             == _print(pipelines={"a": {"sampler": {"name": "random", "n": 5}}}))
-    assert plain == _print(bench={"trials": 7, "time_limit_s": 5})  # per-invocation settings, not the task's
+    assert _print() == _print(bench={"trials": 7, "time_limit_s": 5})  # per-invocation settings, not the task's
+    assert _print() == _print(pipelines={"a": {"registrar": "icp-plane"}})  # the default registrar, named
 
 
 @pytest.mark.parametrize("edits", [

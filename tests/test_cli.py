@@ -23,7 +23,7 @@ def test_run_with_a_coarse_stage_reports_both(moved_bunny):
     coarse = data["coarse"]
     assert coarse["stop_reason"] == "max-iterations" and coarse["rotation_error_deg"] > data["rotation_error_deg"]
     assert data["rotation_error_deg"] < 1e-4 and data["timings"]["coarse_s"] > 0
-    total = sum(data["timings"][k] for k in ("sample_s", "index_build_s", "coarse_s", "register_s"))
+    total = sum(data["timings"][k] for k in ("sample_s", "index_build_s", "scale_s", "coarse_s", "register_s"))
     assert data["timings"]["total_s"] == pytest.approx(total, rel=1e-6, abs=1e-6)
     # the fine registrar started where the coarse stage ended
     start = np.array(data["history"][0]["rotation_error_deg"])
@@ -49,7 +49,8 @@ def test_run_recovers_a_known_transform(moved_bunny, tmp_path):
     data = json.loads(done.stdout)
     assert {"transform", "converged", "iterations", "stop_reason", "fitness", "inlier_rmse", "rotation_error_deg",
             "translation_error", "translation_error_rel", "timings", "history"} <= set(data)
-    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s", "warmup_s", "coarse_s"}
+    assert set(data["timings"]) == {"sample_s", "index_build_s", "register_s", "total_s", "warmup_s", "coarse_s",
+                                    "scale_s"}
     assert data["timings"]["coarse_s"] is None and data["coarse"] is None  # no coarse stage
     assert data["rotation_error_deg"] < 1e-4
     assert data["converged"] is True

@@ -43,7 +43,7 @@ def test_a_far_start_fails_with_a_hint_and_exits_0_unless_asked():
     failed = next(line for line in lines if line.startswith("FAILED"))
     assert failed.startswith("FAILED: rotation error ") and "(limit 1 deg, started 180 deg off)" in failed
     assert "% of the diagonal (limit 1%)" in failed
-    hint = next(line for line in lines if line.startswith("hint:"))
+    hint = next(line for line in lines if line.startswith("hint:"))  # the start first: more iterations won't do
     assert hint == ("hint: the start is 180 deg off; a local registrar needs a start near the answer: "
                     "add a coarse stage (--coarse fpfh-gnc) or give --init")
     done = run_cli(*args, "--json", "--fail-on-miss")
@@ -69,7 +69,11 @@ def test_no_ground_truth_no_verdict(moved_bunny):
     args = ("run", BUNNY, str(folder / "moved.ply"), *CHEAP)
     done = run_cli(*args)
     assert done.returncode == 0, done.stderr
-    assert not any(line.startswith(("OK", "FAILED", "hint")) for line in done.stdout.splitlines())
+    lines = done.stdout.splitlines()
+    assert not any(line.startswith(("OK", "FAILED")) for line in lines)
+    # what the run itself shows may still be hinted at (its iteration limit), not what needs the truth (the start)
+    hints = [line for line in lines if line.startswith("hint")]
+    assert all("iteration limit" in h for h in hints) and not any("deg off" in h for h in hints)
     data = json.loads(run_cli(*args, "--json").stdout)
     assert data["success"] is None and data["initial_rotation_deg"] is None and data["time_to_accuracy_s"] is None
 

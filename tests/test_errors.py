@@ -66,11 +66,15 @@ def test_rigid_motions_of_an_exact_copy_are_recovered(axis, angle, direction, sh
 @pytest.mark.slow
 def test_degenerate_cloud_through_the_cli_is_reported_not_crashed(tmp_path):
     np.savetxt(tmp_path / "same.xyz", np.ones((10, 3)))
-    done = run_cli("run", str(tmp_path / "same.xyz"), str(tmp_path / "same.xyz"), "--json")
+    done = run_cli("run", str(tmp_path / "same.xyz"), str(tmp_path / "same.xyz"), "--registrar", "icp", "--json")
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
     assert data["stop_reason"] == "degenerate-correspondences" and data["converged"] is False
     assert np.isfinite(np.array(data["transform"])).all()
+    assert data["chosen"]["registrar"]["max_correspondence_distance"] is None  # no extent: no bound (inf), as null
+    # the default icp-plane: ten points at one place have no normals, so no pairs
+    plane = json.loads(run_cli("run", str(tmp_path / "same.xyz"), str(tmp_path / "same.xyz"), "--json").stdout)
+    assert plane["stop_reason"] == "too-few-correspondences" and plane["converged"] is False
 
 
 @pytest.mark.slow
@@ -145,7 +149,7 @@ class _LyingIndex:
 def test_an_index_breaking_its_contract_is_named(how, message):
     cloud = regpipe.datasets.load("stanford-bunny").select(np.arange(0, 35947, 50))
     with pytest.raises(PluginError, match=f"index _LyingIndex .*{message}"):
-        regpipe.Pipeline(index=_LyingIndex(how)).run(cloud, cloud)
+        regpipe.Pipeline(index=_LyingIndex(how), registrar="icp").run(cloud, cloud)  # icp needs no k-NN of it
 
 
 @pytest.mark.parametrize("kwargs, message", [({"seed": -1}, "seed"), ({"seed": 1.5}, "seed"),

@@ -260,7 +260,7 @@ def test_icp_plane_on_real_scans_stops_on_its_cycle():
     target = regpipe.datasets.load("stanford-bunny-scans/bun270")
     truth = regpipe.datasets.relative_pose("bun000", "bun270")
     built = regpipe.create("index", "kdtree").build(target.points)
-    spec = "icp-plane(max_correspondence_distance=0.003, max_iterations=100)"
+    spec = "icp-plane(max_correspondence_distance=0.003, max_iterations=100, normal_radius=inf)"  # the 20 nearest
     result = regpipe.create("registrar", spec).register(source, target, truth, built)
     assert result.stop_reason == "cycle" and result.iterations < 40
     no_cycle = regpipe.create("registrar", spec.replace(")", ", min_motion_rel=0)"))

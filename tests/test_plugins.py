@@ -262,7 +262,9 @@ def test_cli_lists_plugins_with_status(testplugin_path):
                                      "doc": "iteration limit"}
     assert icp["max_correspondence_distance"]["type"] == "float | None"
     voxel = next(r for r in rows if r.get("qualified_name") == "regpipe:voxel")["parameters"]
-    assert voxel == [{"name": "size", "type": "float", "required": True, "default": None, "doc": "voxel edge length"}]
+    assert voxel[0] == {"name": "size", "type": "float | None", "required": False, "default": None,
+                        "doc": "voxel edge length"}
+    assert voxel[1]["name"] == "points" and voxel[1]["default"] is None
 
     table = run_cli("plugins", env=env)
     assert table.returncode == 0, table.stderr

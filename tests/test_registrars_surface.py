@@ -51,7 +51,7 @@ def test_real_scans_register_to_a_tenth_of_a_degree(spec):
     source = regpipe.datasets.load("stanford-bunny-scans/bun045")
     target = regpipe.datasets.load("stanford-bunny-scans/bun000")
     truth = regpipe.datasets.relative_pose("bun045", "bun000")
-    result = register(f"{spec}(max_correspondence_distance=0.01)", source, target)
+    result = register(spec, source, target)  # lengths from the data
     assert angle(result, truth) <= 0.1
     point_to_point = register("icp(max_correspondence_distance=0.01)", source, target)
     assert angle(point_to_point, truth) > 5 * angle(result, truth)  # why these registrars exist
@@ -112,9 +112,10 @@ def test_robust_kernels_discount_points_without_a_counterpart(spec, kernel, subs
 
 
 @pytest.mark.parametrize("spec", REGISTRARS)
-def test_a_kernel_needs_a_scale(spec):
-    with pytest.raises(SpecError, match="kernel 'huber' needs a kernel_scale"):
-        regpipe.create("registrar", f"{spec}(kernel='huber')")
+def test_a_kernel_without_a_scale_follows_the_bound(spec):
+    registrar = regpipe.create("registrar", f"{spec}(kernel='huber')")
+    assert registrar._kernel(0.3) == (registrar._kernel(0.6)[0], pytest.approx(0.1))  # a third of the bound
+    assert regpipe.create("registrar", f"{spec}(kernel='huber', kernel_scale=0.5)")._kernel(0.3)[1] == 0.5
     with pytest.raises(SpecError, match="kernel"):
         regpipe.create("registrar", f"{spec}(kernel='welsch', kernel_scale=1.0)")
 

@@ -24,7 +24,7 @@ SWEEP = {
         {"name": "scans", "type": "scan-pairs", "pairs": [["bun045", "bun000"]]},
     ],
     "pipelines": {
-        "good": {"sampler": "random(n=1500)", "registrar": "icp-plane(max_correspondence_distance=0.02)"},
+        "good": {"sampler": "random(n=1500)", "registrar": "icp-plane"},  # lengths from the data
         "poor": {"sampler": "random(n=1500)", "registrar": "icp(max_iterations=2)"},
     },
 }

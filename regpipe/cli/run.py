@@ -22,7 +22,7 @@ from regpipe.kit.convergence import rms_motion
 from regpipe.kit.scale import scaled
 from regpipe.metrics import rotation_error_deg
 from regpipe.pipeline import Pipeline
-from regpipe.spec import parse_spec
+from regpipe.spec import ComponentSpec, parse_spec
 from regpipe.record import RunRecord
 from regpipe.transform import RigidTransform, read_published
 
@@ -56,8 +56,7 @@ def cmd_run(args) -> int:
     else:
         _print_run(record)
         _print_verdict(record, thresholds)
-        name = parse_spec(args.registrar, where="--registrar").name if isinstance(args.registrar, str) else "REGISTRAR"
-        for line in hints(record, Cause.of(report, pipeline, source, name), coarse=args.coarse is not None,
+        for line in hints(record, Cause.of(report, pipeline, source, parse_spec(args.registrar, where="--registrar")), coarse=args.coarse is not None,
                           init=args.init is not None):
             tables.print_line(f"hint: {line}")
     return 1 if args.fail_on_miss and record.success is False else 0
@@ -67,13 +66,13 @@ def cmd_run(args) -> int:
 class Cause:
     """What the hints after a run need beyond its record: the registrar's limits and how the run ended."""
 
-    registrar: str  # the fine registrar's spec name, for the suggested command
+    registrar: ComponentSpec  # the fine registrar's spec as given, for the suggested command
     max_iterations: int | None  # its iteration limit (None: it has none)
     last_step: float | None  # RMS motion of the source points by the last update (None: fewer than 2 states)
     coarse_voxel: float | None  # the coarse stage's voxel edge as run (None: no coarse stage, or none to tell)
 
     @classmethod
-    def of(cls, report, pipeline: Pipeline, source, name: str) -> Cause:
+    def of(cls, report, pipeline: Pipeline, source, registrar: ComponentSpec) -> Cause:
         history = report.result.history
         last_step = None
         if len(history) >= 2:
@@ -85,7 +84,7 @@ class Cause:
         voxel = None
         if pipeline.coarse is not None and report.chosen is not None:
             voxel = getattr(scaled(pipeline.coarse, report.chosen.scale), "voxel_size", None)
-        return cls(name, getattr(pipeline.registrar, "max_iterations", None), last_step, voxel)
+        return cls(registrar, getattr(pipeline.registrar, "max_iterations", None), last_step, voxel)
 
 
 def hints(record: RunRecord, cause: Cause, *, coarse: bool, init: bool) -> list[str]:
@@ -98,6 +97,7 @@ def hints(record: RunRecord, cause: Cause, *, coarse: bool, init: bool) -> list[
     if record.success is True:
         return []
     out = []
+    start = record.initial_rotation_deg
     spacing = None if record.chosen is None else record.chosen["spacing"]
     c = record.coarse
     if c is not None and c.stop_reason == "too-few-correspondences":
@@ -108,19 +108,6 @@ def hints(record: RunRecord, cause: Cause, *, coarse: bool, init: bool) -> list[
                        f"feature, try --coarse \"NAME(voxel_size={2 * voxel:.3g})\"")
         else:
             out.append(f"the coarse stage found too few features ({c.notes}): try a coarser voxel_size")
-    if record.stop_reason == "max-iterations":
-        moved = ""
-        if cause.last_step is not None:
-            moved = f" while its last update still moved the points by {cause.last_step:.3g}"
-            if spacing:
-                moved += f" ({cause.last_step / spacing:.3g} point spacings)"
-        more = "" if cause.max_iterations is None else f" (--registrar \"{cause.registrar}(max_iterations={2 * cause.max_iterations})\")"
-        out.append(f"the registrar stopped at its iteration limit ({record.iterations}){moved}, not converged: "
-                   f"raise max_iterations{more}")
-    if record.stop_reason == "degenerate-correspondences":
-        out.append(f"{record.notes or 'the pairs leave a motion free'}: the clouds' shared surface does not pin "
-                   "that motion down; no start fixes it: register clouds that overlap on more varied surfaces")
-    start = record.initial_rotation_deg
     still_moving = record.stop_reason == "max-iterations"
     # a registrar still moving at its limit may get there from a few tens of degrees (the Bunny's scans do)
     far = FAR_START_DEG * (2 if still_moving else 1)
@@ -128,6 +115,22 @@ def hints(record: RunRecord, cause: Cause, *, coarse: bool, init: bool) -> list[
         better = "a better " if init else ""
         out.append(f"the start is {start:.3g} deg off; a local registrar needs a start near the answer: add a "
                    f"coarse stage (--coarse fpfh-gnc) or give {better}--init")
+    if record.stop_reason == "max-iterations":
+        moved = ""
+        if cause.last_step is not None:
+            moved = f" while its last update still moved the points by {cause.last_step:.3g}"
+            if spacing:
+                moved += f" ({cause.last_step / spacing:.3g} point spacings)"
+        more = ""
+        if cause.max_iterations is not None:
+            params = {**cause.registrar.params, "max_iterations": 2 * cause.max_iterations}
+            spec = f"{cause.registrar.name}(" + ", ".join(f"{k}={v!r}" for k, v in params.items()) + ")"
+            more = f' (--registrar "{spec}")'
+        out.append(f"the registrar stopped at its iteration limit ({record.iterations}){moved}, not converged: "
+                   f"raise max_iterations{more}")
+    if record.stop_reason == "degenerate-correspondences":
+        out.append(f"{record.notes or 'the pairs leave a motion free'}: the clouds' shared surface does not pin "
+                   "that motion down; no start fixes it: register clouds that overlap on more varied surfaces")
     return out
 
 

@@ -49,13 +49,6 @@ class Normals:
     valid: np.ndarray
 
 
-def _kernel_scale(instance, attribute, value) -> None:
-    positive(instance, attribute, value)
-    if instance.kernel != "none" and value is None:
-        raise ValueError(f"kernel {instance.kernel!r} needs a kernel_scale (the residual, in target units, "
-                         "where it starts to down-weight pairs)")
-
-
 @attrs.frozen(kw_only=True)
 class SurfaceICP(ICPLoop):
     """What icp-plane and gicp share: a robust kernel, normals from neighbours, and a Gauss-Newton step.
@@ -70,8 +63,9 @@ class SurfaceICP(ICPLoop):
                          "distance): " + ", ".join(KERNELS)},
     )
     kernel_scale: float | None = attrs.field(
-        default=None, validator=_kernel_scale,
-        metadata={"doc": "residual where the kernel starts to down-weight (target units; needed with a kernel)"},
+        default=None, validator=positive,
+        metadata={"doc": "residual where the kernel starts to down-weight, target units (None: a third of each "
+                         "iteration's correspondence bound, as KISS-ICP ties its kernel to its threshold)"},
     )
     normal_neighbours: int = attrs.field(
         default=20, validator=at_least_one,
@@ -106,9 +100,13 @@ class SurfaceICP(ICPLoop):
         radius = None if self.normal_radius is None or math.isinf(self.normal_radius) else float(self.normal_radius)
         return self.normal_neighbours, radius, self.normal_min_neighbours
 
-    def _kernel(self) -> tuple[int, float]:
-        """The kernel's number and scale, as the compiled passes take them."""
-        return KERNEL_IDS[self.kernel], 1.0 if self.kernel_scale is None else float(self.kernel_scale)
+    def _kernel(self, bound: float | None) -> tuple[int, float]:
+        """The kernel's number and scale for an iteration with this correspondence bound, as the passes take them."""
+        if self.kernel_scale is not None:
+            scale = float(self.kernel_scale)
+        else:
+            scale = bound / 3.0 if bound is not None and math.isfinite(bound) else 1.0
+        return KERNEL_IDS[self.kernel], scale
 
     def update(self, matches: PlaneMatches) -> tuple[np.ndarray, np.ndarray]:
         return solve_linearised(matches.system, matches.rhs, matches.centre, matches.constraints)

@@ -153,7 +153,7 @@ class GeneralizedICP(SurfaceICP):
         system, rhs, count, squared, constraints, bad = _gicp_system(
             moved, target, normals.source.vectors, normals.source.valid, normals.target.vectors,
             normals.target.valid, rows, np.ascontiguousarray(pairing.rotation), centre, self.epsilon,
-            *self._kernel())
+            *self._kernel(pairing.bound))
         if bad:
             raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
         rmse = float(np.sqrt(squared / count)) if count else 0.0

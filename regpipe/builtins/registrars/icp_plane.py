@@ -93,7 +93,7 @@ class PointToPlaneICP(SurfaceICP):
         _, rows = nearest(index, moved, pairing.bound, pairing.hint)
         centre = moved[0] if len(moved) else np.zeros(3)
         system, rhs, count, squared, bad = _plane_system(
-            moved, target, prepared.vectors, prepared.valid, rows, centre, *self._kernel())
+            moved, target, prepared.vectors, prepared.valid, rows, centre, *self._kernel(pairing.bound))
         if bad:
             raise PluginError(f"index {index_name(index)} returned rows outside [-1, {len(target)})")
         rmse = float(np.sqrt(squared / count)) if count else 0.0

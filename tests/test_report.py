@@ -7,6 +7,7 @@ import os
 import re
 import shutil
 
+import matplotlib.colors
 import pytest
 
 from regpipe.bench import plots, run_bench
@@ -72,7 +73,8 @@ def test_the_page_names_the_best_pipeline_of_each_problem(report):
 @pytest.mark.slow  # the sweep of `report`
 def test_columns_are_named_with_units_and_success_is_a_percentage(report):
     _, rows, page = report
-    for header in ("Rotation error [deg] median", "Translation error [% of diagonal] median", "Total time [s] median",
+    for header in ("Rotation error [deg] median", "Translation error [% of diagonal] median",
+                   "Total time [s] median, finished trials", "Total time [s] median, successful trials",
                    "Time to accuracy [s] median", "Index build [s]", "Timeouts / errors"):
         assert f"<th>{header}</th>" in page
     assert "rotation_error_deg_median" not in page  # the CSV's names stay in the CSV
@@ -95,8 +97,12 @@ def test_every_figure_has_a_caption_that_says_what_it_shows(report):
 
 def test_one_colour_per_pipeline_in_every_figure():
     assert plots.colours(["b", "a", "c"]) == plots.colours(["c", "a", "b"])  # by name, not by order met
-    palette = plots.colours([f"p{i}" for i in range(12)])
-    assert len(set(palette.values())) == 12
+    for count in (3, 9, 12, 18, 30):
+        palette = plots.colours([f"p{i}" for i in range(count)])
+        assert len(set(palette.values())) == count  # distinct
+        # none grey, so none is the target's colour in the aligned-cloud pictures
+        assert not any(plots._greyish(c) for c in palette.values())
+    assert plots._greyish(matplotlib.colors.to_rgba(plots.TARGET_COLOUR))
 
 
 def _record(pipeline: str, status: str = "ok", history: bool = False) -> RunRecord:
@@ -161,9 +167,9 @@ def test_the_report_works_in_headless_chromium(report, tmp_path):
                 return page.evaluate(f"Array.from(document.querySelectorAll('#{table} tbody tr')).map("
                                      f"r => r.cells[{index}].dataset.sort)")
 
-            total = 7  # "Total time [s] median"
+            total = 7  # "Total time [s] median, finished trials"
             assert page.evaluate("document.querySelectorAll('#summary thead th')[7].textContent") == (
-                "Total time [s] median")
+                "Total time [s] median, finished trials")
             page.click("#summary thead th >> nth=7")
             up = [float(v) for v in column("summary", total)]
             page.click("#summary thead th >> nth=7")
@@ -172,15 +178,26 @@ def test_the_report_works_in_headless_chromium(report, tmp_path):
             page.click("#summary thead th >> nth=1")  # by name: text order
             assert column("summary", 1) == sorted(column("summary", 1))
             page.screenshot(path=str(tmp_path / "report.png"), full_page=False)
+            # nothing wider than 1280 px unless the reader scrolls a wide table's own box
+            for width in (1400, 1280):
+                page.set_viewport_size({"width": width, "height": 900})
+                assert page.evaluate("document.body.getBoundingClientRect().width") <= 1280
+                assert page.evaluate("document.documentElement.scrollWidth") <= width  # no sideways page scroll
+            assert page.evaluate("Array.from(document.querySelectorAll('table')).every("
+                                 "t => t.closest('.scroll') !== null)")
+            # the ranking rule is stated on the first screen
+            assert page.evaluate("document.getElementById('ranking').getBoundingClientRect().top") < 900
         finally:
             browser.close()
     assert problems == []
     assert (tmp_path / "report.png").stat().st_size > 10_000
 
 
-def test_the_pareto_front_treats_errors_within_one_percent_as_equal():
-    points = [(0.6, 0.0648748), (0.29, 0.0648749), (0.27, 0.99), (0.117, 1.9), (0.41, 0.073), (0.1, 3.0)]
-    front = [p for p in points if plots._on_front(p, points)]
-    # the slower of two equally accurate pipelines is dominated; so is one slower and less accurate
-    assert front == [(0.29, 0.0648749), (0.27, 0.99), (0.117, 1.9), (0.1, 3.0)]
-    assert plots._on_front((1.0, 1.0), [(1.0, 1.0)])  # itself does not dominate it
+def test_the_pareto_front_is_success_against_time():
+    points = {"fast-poor": (0.1, 0.3), "slow-good": (2.0, 1.0), "mid": (0.5, 0.9), "dominated": (0.6, 0.8),
+              "tie-a": (1.0, 0.95), "tie-b": (1.0, 0.95), "slower-same": (3.0, 1.0)}
+    # a faster, more successful pipeline dominates; equal ones do not dominate each other
+    assert plots.pareto_front(points) == {"fast-poor", "slow-good", "mid", "tie-a", "tie-b"}
+    assert plots.pareto_front({"only": (1.0, 0.0)}) == {"only"}
+
+

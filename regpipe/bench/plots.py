@@ -56,13 +56,29 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "problem"
 
 
+#: The target's colour in the aligned-cloud pictures: a grey no pipeline's colour is (colours leaves greys out).
+TARGET_COLOUR = "0.7"
+
+
+def _greyish(colour) -> bool:
+    r, g, b = colour[:3]
+    return max(r, g, b) - min(r, g, b) < 0.1
+
+
 def colours(pipelines) -> Colours:
-    """One colour per pipeline, by sorted name: the same in every figure of a report."""
+    """One colour per pipeline, by sorted name: the same in every figure of a report, no two alike and none grey
+    (the target's colour): tab10 without its grey up to 9 pipelines, tab20 without its greys up to 18, beyond
+    that hues evenly spaced around the colour wheel at two lightnesses."""
     from matplotlib import colormaps
+    from matplotlib.colors import hsv_to_rgb, to_rgba
 
     names = sorted(set(pipelines))
-    palette = colormaps["tab10" if len(names) <= 10 else "tab20"]
-    return {name: palette(i % palette.N) for i, name in enumerate(names)}
+    base = [c for c in colormaps["tab10"].colors if not _greyish(c)]
+    if len(names) > len(base):
+        base = [c for c in colormaps["tab20"].colors if not _greyish(c)]
+    if len(names) > len(base):
+        base = [hsv_to_rgb((i / len(names), 0.85, 0.9 if i % 2 else 0.6)) for i in range(len(names))]
+    return {name: to_rgba(base[i]) for i, name in enumerate(names)}
 
 
 def _palette(pipelines, given: Colours | None) -> Colours:
@@ -102,7 +118,7 @@ def convergence(records: list[RunRecord | dict], problem: str, out: Path, thresh
     plt = _pyplot()
     records = as_records(records)
     palette = _palette((r.pipeline for r in records), colours)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), layout="constrained")
     by_pipeline = {pipe: rs for (prob, pipe), rs in groups(records).items() if prob == problem}
     floor = 1e-12
     for pipeline, trials in sorted(by_pipeline.items()):
@@ -131,28 +147,41 @@ def convergence(records: list[RunRecord | dict], problem: str, out: Path, thresh
             ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
             ax.grid(True, which="both", alpha=0.3)
-    if axes[0, 1].get_legend_handles_labels()[0]:  # no finished trial, no line: a legend would only warn
-        axes[0, 1].legend(fontsize="small")
+    handles, labels = axes[0, 1].get_legend_handles_labels()
+    if handles:  # no finished trial, no line: a legend would only warn; outside the axes, off the curves
+        fig.legend(handles, labels, fontsize="small", loc="outside right upper")
     fig.suptitle(f"{problem}: the fine registrar's error, median over trials")
     return _save(fig, out / f"convergence_{slug(problem)}.png")
 
 
-def _success_rate_by(records: list[RunRecord], field: str, edges: np.ndarray, ax, palette: Colours,
-                     fixed_edges: bool) -> None:
-    """One line per pipeline: its success rate over the records whose ``field`` falls in each bin."""
+def _success_rate_by(records: list[RunRecord], field: str, edges: np.ndarray, palette: Colours,
+                     fixed_edges: bool, xlabel: str, title: str):
+    """A small multiple per pipeline: its success rate over the records whose ``field`` falls in each bin (one
+    panel each, same axes, so lines that would lie on each other can all be read); the figure."""
+    plt = _pyplot()
     centres = 0.5 * (edges[:-1] + edges[1:])
-    for pipeline in sorted({r.pipeline for r in records}):
+    pipelines = sorted({r.pipeline for r in records})
+    columns = min(4, len(pipelines))
+    rows = -(-len(pipelines) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 2.4 * rows + 0.6), sharex=True, sharey=True,
+                             squeeze=False, layout="constrained")
+    for ax, pipeline in zip(axes.flat, pipelines):
         mine = [r for r in records if r.pipeline == pipeline and getattr(r, field) is not None]
         which = np.digitize([getattr(r, field) for r in mine], edges) - 1
         if not fixed_edges:
             which = np.clip(which, 0, len(centres) - 1)
         rate = [np.mean([bool(r.success) for r, w in zip(mine, which) if w == b]) if (which == b).any() else np.nan
                 for b in range(len(centres))]
-        ax.plot(centres, rate, "o-", color=palette.get(pipeline), label=pipeline)
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.05, 1.05)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+        ax.plot(centres, rate, "o-", color=palette.get(pipeline))
+        ax.set_title(pipeline, fontsize="small", color=palette.get(pipeline))
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(True, alpha=0.3)
+    for ax in axes.flat[len(pipelines):]:
+        ax.set_visible(False)
+    fig.supylabel("success rate")
+    fig.supxlabel(xlabel)
+    fig.suptitle(title)
+    return fig
 
 
 def success_by_angle(records: list[RunRecord | dict], out: Path, bins: int = 6,
@@ -166,10 +195,9 @@ def success_by_angle(records: list[RunRecord | dict], out: Path, bins: int = 6,
     edges = np.linspace(min(angles), max(angles) + 1e-9, bins + 1)
     if edges[-1] - edges[0] < 1e-6:
         edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    _success_rate_by(records, "initial_rotation_deg", edges, ax, _palette((r.pipeline for r in records), colours), fixed_edges=False)
-    ax.set_xlabel("initial rotation error [deg] (bin centres)")
-    ax.set_title("Success rate against the rotation to undo, all problems pooled")
+    fig = _success_rate_by(records, "initial_rotation_deg", edges, _palette((r.pipeline for r in records), colours),
+                           False, "initial rotation error [deg] (bin centres)",
+                           "Success rate against the rotation to undo, all problems pooled")
     return _save(fig, out / "success_by_angle.png")
 
 
@@ -182,12 +210,10 @@ def success_by_overlap(records: list[RunRecord | dict], out: Path, width: float 
     edges[-1] = 1.0 + 1e-9  # an overlap of 1 falls in the last bin
     if len({int(np.digitize(r.overlap, edges)) for r in records}) < 2:
         return None
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    _success_rate_by(records, "overlap", edges, ax, _palette((r.pipeline for r in records), colours), fixed_edges=True)
-    ax.set_xlabel(f"overlap: fraction of the source the target sees (bins {width:g} wide)")
-    ax.set_xlim(0, 1)
-    ax.set_title("Success rate against overlap, all problems pooled")
+    fig = _success_rate_by(records, "overlap", edges, _palette((r.pipeline for r in records), colours), True,
+                           f"overlap: fraction of the source the target sees (bins {width:g} wide)",
+                           "Success rate against overlap, all problems pooled")
+    fig.axes[0].set_xlim(0, 1)
     return _save(fig, out / "success_by_overlap.png")
 
 
@@ -228,49 +254,52 @@ def stage_times(rows: list[dict], out: Path, colours: Colours | None = None) -> 
 
 
 def pareto(rows: list[dict], out: Path, colours: Colours | None = None) -> Path | None:
-    """Median rotation error against median total time: a small point per (problem, pipeline), a large one per
-    pipeline (the median over its problems), the pipelines no other beats on both joined (the Pareto front)."""
-    rows = [r for r in rows if r["total_s_median"] is not None and r["rotation_error_deg_median"] is not None]
+    """Success rate against median total time, one point per pipeline (over all its problems' trials), labelled
+    with its median rotation error; the pipelines no other is both as successful and faster than (the Pareto
+    front) in colour and joined, the dominated ones grey."""
+    rows = [r for r in rows if r["total_s_median"] is not None]
     if not rows:
         return None
     plt = _pyplot()
     palette = _palette((r["pipeline"] for r in rows), colours)
-    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
-    floor = 1e-6  # exact copies register to 1e-14 deg: drawn here, so the axis keeps its resolution where it matters
     pooled = {}
     for pipeline in sorted({r["pipeline"] for r in rows}):
         mine = [r for r in rows if r["pipeline"] == pipeline]
-        times = [r["total_s_median"] for r in mine]
-        errors = [max(r["rotation_error_deg_median"], floor) for r in mine]
-        ax.scatter(times, errors, color=palette.get(pipeline), s=12, alpha=0.35, linewidths=0)
-        pooled[pipeline] = (float(np.median(times)), float(np.median(errors)))
-        ax.scatter(*pooled[pipeline], color=palette.get(pipeline), s=110, edgecolors="black", linewidths=0.8,
-                   label=pipeline, zorder=3)
-    front = sorted(point for point in pooled.values() if _on_front(point, list(pooled.values())))
-    if len(front) > 1:
-        ax.plot(*zip(*front), color="black", linewidth=0.8, linestyle="--", zorder=2)
+        trials = sum(r["trials"] for r in mine)
+        success = sum(r["success_rate"] * r["trials"] for r in mine) / trials
+        errors = [r["rotation_error_deg_median"] for r in mine if r["rotation_error_deg_median"] is not None]
+        pooled[pipeline] = (float(np.median([r["total_s_median"] for r in mine])), success,
+                            float(np.median(errors)) if errors else None)
+    front = pareto_front({p: (t, s) for p, (t, s, _) in pooled.items()})
+    fig, ax = plt.subplots(figsize=(9, 5), layout="constrained")
+    for pipeline, (time, success, error) in sorted(pooled.items(), key=lambda item: item[0] not in front):
+        on = pipeline in front
+        degrees = "-" if error is None else f"{error:.2g}"
+        ax.scatter(time, success, s=110 if on else 60, color=palette.get(pipeline) if on else "0.8",
+                   edgecolors="black", linewidths=0.8 if on else 0.3, zorder=3 if on else 2,
+                   label=f"{pipeline}: {degrees} deg" + ("" if on else " (dominated)"))
+        if on:  # the front only: dominated points often share a success rate, and their labels would pile up
+            ax.annotate(f"{pipeline}\n{degrees} deg", (time, success), textcoords="offset points", xytext=(7, 4),
+                        fontsize="x-small")
+    line = sorted((pooled[p][0], pooled[p][1]) for p in front)
+    if len(line) > 1:
+        ax.plot(*zip(*line), color="black", linewidth=0.8, linestyle="--", zorder=2)
     ax.set_xscale("log")
-    ax.set_yscale("log")
     _plain_log(ax.xaxis)
-    _plain_log(ax.yaxis)
-    ax.set_xlabel("median total time per trial [s] (log)")
-    ax.set_ylabel(f"median final rotation error [deg] (log; below {floor:g} drawn at it)")
+    ax.set_xlabel("median total time per trial [s] (log; the median over the pipeline's problems)")
+    ax.set_ylabel("success rate, all trials")
+    ax.set_ylim(-0.05, 1.1)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title("Error against time; lower left is better")
+    fig.legend(fontsize="small", loc="outside right upper", title="median rotation error", title_fontsize="small")
+    ax.set_title("Success against time; upper left is better", loc="left", fontsize="medium")
     return _save(fig, out / "pareto.png")
 
 
-def _on_front(point: tuple[float, float], others: list[tuple[float, float]], tie: float = 0.01) -> bool:
-    """No other point is at least as good on both and better on one; errors within ``tie`` (relative) of each other
-    count as equal (two pipelines ending on the same optimum differ by 1e-8 degrees, which says nothing)."""
-    time, error = point
-
-    def beats(t: float, e: float) -> bool:
-        same_error = abs(e - error) <= tie * max(e, error)
-        return t <= time and (e <= error or same_error) and (t < time or (e < error and not same_error))
-
-    return not any(beats(t, e) for t, e in others)
+def pareto_front(points: dict[str, tuple[float, float]]) -> set[str]:
+    """The names whose (time, success rate) no other point beats: as fast or faster and as successful or more,
+    better on one (two pipelines with the same time and success are both on it)."""
+    return {name for name, (time, success) in points.items()
+            if not any(t <= time and s >= success and (t < time or s > success) for t, s in points.values())}
 
 
 def aligned_clouds(problem: str, source: np.ndarray, target: np.ndarray, stages, caption: str, out: Path,
@@ -285,16 +314,17 @@ def aligned_clouds(problem: str, source: np.ndarray, target: np.ndarray, stages,
     centre = target.mean(axis=0)
     _, _, axes = np.linalg.svd(target - centre, full_matrices=False)
     view = axes[:2].T  # the plane the target spreads most in
-    fig, panels = plt.subplots(1, len(stages), figsize=(4 * len(stages), 4), constrained_layout=True,
+    fig, panels = plt.subplots(1, len(stages), figsize=(4 * len(stages), 4.4), layout="constrained",
                                sharex=True, sharey=True, squeeze=False)
     for ax, (title, transform) in zip(panels[0], stages):
-        ax.scatter(*((target - centre) @ view).T, s=0.5, color="0.65", label="target")
+        ax.scatter(*((target - centre) @ view).T, s=0.5, color=TARGET_COLOUR, label="target")
         ax.scatter(*((transform.apply(source) - centre) @ view).T, s=0.5, color=colour or "tab:red",
                    label="source")
         ax.set_title(title)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-    panels[0, 0].legend(markerscale=10, fontsize="small", loc="upper right")
+    fig.legend(*panels[0, 0].get_legend_handles_labels(), markerscale=10, fontsize="small", loc="outside lower center",
+               ncols=2)
     fig.suptitle(f"{problem}: {caption}", fontsize="medium")
     return _save(fig, out / f"aligned_{slug(problem)}.png", dpi=90)

@@ -2,8 +2,8 @@
 still parses, for the thresholds and the pictures of aligned clouds).
 
 The page answers "which pipeline, for what" on its first screen: each pipeline over all problems, per problem the
-best pipeline (highest success rate, then lowest median time to success) and what it cost, then the
-error-against-time picture.  Below: the full table
+best pipeline and what it cost, then the success-against-time picture, all ordered by one rule
+(regpipe/bench/ranking.py), stated on the page.  Below: the full table
 (sortable, human column names with units, the best rows marked), every figure with a caption saying what it shows,
 the environment of each run and the config.  No network: images are inline, the sorting script is a few lines.
 """
@@ -19,6 +19,7 @@ import attrs
 import numpy as np
 
 from regpipe.bench import plots, results
+from regpipe.bench.ranking import RankingRule
 from regpipe.bench.config import BenchConfig, load_config
 from regpipe.bench.summary import RUN_COLUMNS, judged, run_rows, summarise, time_to_success, write_csv
 from regpipe.errors import InputError
@@ -58,9 +59,14 @@ def build_report(out: Path) -> list[dict]:
     rows = summarise(records)
     write_csv(rows, out / "summary.csv")
     palette = plots.colours(r.pipeline for r in records)
-    best = best_pipelines(rows)
+    rule = RankingRule.for_threshold(thresholds[0])
+    best = best_pipelines(rows, rule)
     figures = _figures(records, rows, best, out, thresholds, palette, config)
-    page = _page(rows, records, best, figures, config_text, thresholds, palette, _runs_section(runs))
+    from regpipe.bench import view3d  # the 3-D view of each problem's best and worst trial
+
+    # where runs' section starts: right after the figures; it remakes the clouds as _aligned does
+    page = _page(rows, records, best, figures, config_text, thresholds, palette,
+                 view3d.section(records, best, figures, config, _problem_of) + _runs_section(runs), rule)
     write_bytes_atomically(out / "report.html", page.encode("utf-8"))  # a failed write leaves the old page
     return rows
 
@@ -76,23 +82,9 @@ def _config_folder(out: Path, runs) -> Path | None:
     return None
 
 
-def best_pipelines(rows: list[dict]) -> dict[str, dict]:
-    """Per problem, its best row: the highest success rate, then the lowest median time to success
-    (summary.time_to_success: the stages before the fine registrar plus its time to accuracy; the total time of a
-    registrar that reports no per-iteration history), then the lowest median total time."""
-    best: dict[str, dict] = {}
-    for row in rows:
-        current = best.get(row["problem"])
-        if current is None or _rank(row) < _rank(current):
-            best[row["problem"]] = row
-    return best
-
-
-def _rank(row: dict) -> tuple[float, float, float, str]:
-    def time(key: str) -> float:
-        return math.inf if row[key] is None else row[key]
-
-    return (-row["success_rate"], time("time_to_success_s_median"), time("total_s_median"), row["pipeline"])
+def best_pipelines(rows: list[dict], rule: RankingRule | None = None) -> dict[str, dict]:
+    """Per problem, its best row by ``rule`` (regpipe/bench/ranking.py; default: the 1 degree threshold's)."""
+    return (rule or RankingRule()).best(rows)
 
 
 # --------------------------------------------------------------------------- figures
@@ -101,10 +93,10 @@ def _figures(records: list[RunRecord], rows, best, out: Path, thresholds, palett
     figures = []
     pareto = plots.pareto(rows, out, palette)
     if pareto:
-        figures.append(Figure(pareto, "Median final rotation error against median total time per trial: a small "
-                                      "point per problem and pipeline, a large one per pipeline (the median over its "
-                                      "problems). Lower left is better; the dashed line joins the pipelines that no "
-                                      "other is both faster and more accurate than (the Pareto front)."))
+        figures.append(Figure(pareto, "Success rate (all trials) against median total time per trial, one point "
+                                      "per pipeline, labelled with its median final rotation error. Upper left is "
+                                      "better; the dashed line joins the pipelines that no other is both as "
+                                      "successful as and faster than (the Pareto front); the others are grey."))
     for problem in sorted({r.problem for r in records}):
         missing: dict[str, str] = {}
         path = plots.convergence(records, problem, out, thresholds, palette, missing)
@@ -201,9 +193,11 @@ COLUMNS = [
      lambda r: r["translation_error_rel_median"]),
     ("Translation error [% of diagonal] p90", lambda r: _percent_of_diagonal(r["translation_error_rel_p90"]),
      lambda r: r["translation_error_rel_p90"]),
-    ("Total time [s] median", lambda r: _number(r["total_s_median"]), lambda r: r["total_s_median"]),
+    ("Total time [s] median, finished trials", lambda r: _number(r["total_s_median"]), lambda r: r["total_s_median"]),
     ("Time to success [s] median", lambda r: _number(r["time_to_success_s_median"]),
      lambda r: r["time_to_success_s_median"]),
+    ("Total time [s] median, successful trials", lambda r: _number(r["success_total_s_median"]),
+     lambda r: r["success_total_s_median"]),
     ("Time to accuracy [s] median", lambda r: _number(r["time_to_accuracy_s_median"]),
      lambda r: r["time_to_accuracy_s_median"]),
     ("Iterations median", lambda r: _number(r["iterations_median"]), lambda r: r["iterations_median"]),
@@ -256,11 +250,11 @@ def _table(rows: list[dict], best: dict[str, dict]) -> str:
     return f'<table class="sortable" id="summary"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
 
 
-def _winners(rows: list[dict], best: dict[str, dict], palette) -> str:
+def _winners(rows: list[dict], best: dict[str, dict], palette, rule: RankingRule) -> str:
     recall = any(r.get("recall_rate") is not None for r in rows)
     lines = []
     for problem, row in sorted(best.items()):
-        others = sorted((r for r in rows if r["problem"] == problem and r is not row), key=_rank)
+        others = rule.order(r for r in rows if r["problem"] == problem and r is not row)
         runner = (f"{html.escape(others[0]['pipeline'])}: {_success(others[0])}, "
                   f"{_number(others[0]['time_to_success_s_median'])} s" if others else "-")
         lines.append(
@@ -269,18 +263,19 @@ def _winners(rows: list[dict], best: dict[str, dict], palette) -> str:
             + (f"<td>{_recall(row)}</td>" if recall else "")
             + f"<td>{_number(row['rotation_error_deg_median'])}</td>"
             f"<td>{_percent_of_diagonal(row['translation_error_rel_median'])}</td>"
-            f"<td>{_number(row['time_to_success_s_median'])}</td><td>{_number(row['total_s_median'])}</td>"
+            f"<td>{_number(row['time_to_success_s_median'])}</td><td>{_number(row['success_total_s_median'])}</td>"
             f"<td>{runner}</td></tr>")
     head = ("<tr><th>Problem</th><th>Best pipeline</th><th>Success</th>" + ("<th>Recall</th>" if recall else "")
             + "<th>Rotation error [deg] median</th>"
             "<th>Translation error [% of diagonal] median</th><th>Time to success [s] median</th>"
-            "<th>Total time [s] median</th><th>Runner-up (success, time to success)</th></tr>")
+            "<th>Total time [s] median, the same trials</th><th>Runner-up (success, time to success)</th></tr>")
     return f'<table class="sortable" id="winners"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
 
 
-def _overall(records: list[RunRecord], best: dict[str, dict], palette) -> str:
+def _overall(records: list[RunRecord], best: dict[str, dict], palette, rule: RankingRule) -> str:
     """One row per pipeline over all its trials: success (and recall, over the trials of the problems whose benchmark
-    has a criterion, where any has), median error and time, and the problems it won."""
+    has a criterion, where any has), median error and times (time to success and total time over the same, successful
+    trials), and the problems it won; ordered by ``rule``, as the per-problem bests are."""
     lines = []
     criterion = judged(records)
     by_pipeline: dict[str, list[RunRecord]] = {}
@@ -292,28 +287,36 @@ def _overall(records: list[RunRecord], best: dict[str, dict], palette) -> str:
         values = [v for v in values if v is not None]
         return float(np.median(values)) if values else None
 
-    summary = []
+    pooled = []
     for pipeline, trials in by_pipeline.items():
         ok = [t for t in trials if t.status == "ok"]
-        wins = sum(bool(t.success) for t in trials)
-        summary.append((pipeline, wins, len(trials), median(t.rotation_error_deg for t in ok),
-                        median(time_to_success(t) for t in ok), median(t.timings.total_s for t in ok if t.timings),
-                        [t for t in trials if t.problem in criterion]))
-    summary.sort(key=lambda item: (-item[1] / item[2], math.inf if item[4] is None else item[4], item[0]))
-    for pipeline, wins, count, error, to_success, total, benchmarked in summary:
+        succeeded = [t for t in ok if t.success]
+        pooled.append({
+            "pipeline": pipeline, "trials": len(trials), "wins": len(succeeded),
+            "success_rate": len(succeeded) / len(trials),
+            "rotation_error_deg_median": median(t.rotation_error_deg for t in ok),
+            "time_to_success_s_median": median(time_to_success(t) for t in succeeded),
+            "success_total_s_median": median(t.timings.total_s for t in succeeded if t.timings),
+            "total_s_median": median(t.timings.total_s for t in ok if t.timings),
+            "benchmarked": [t for t in trials if t.problem in criterion]})
+    for row in rule.order(pooled):
         recall = ""
         if criterion:
+            benchmarked = row["benchmarked"]
             hits = sum(t.recall is True for t in benchmarked)
             recall = (f"<td>{100 * hits / len(benchmarked):.1f}% ({hits}/{len(benchmarked)})</td>" if benchmarked
                       else "<td>-</td>")
+        pipeline, wins, count = row["pipeline"], row["wins"], row["trials"]
         lines.append(
             f"<tr><td>{_swatch(palette, pipeline)}<b>{html.escape(pipeline)}</b></td>"
-            f"<td>{100 * wins / count:.1f}% ({wins}/{count})</td>{recall}<td>{_number(error)}</td>"
-            f"<td>{_number(to_success)}</td><td>{_number(total)}</td>"
-            f"<td>{won.count(pipeline)} of {len(best)}</td></tr>")
+            f"<td>{100 * wins / count:.1f}% ({wins}/{count})</td>{recall}"
+            f"<td>{_number(row['rotation_error_deg_median'])}</td>"
+            f"<td>{_number(row['time_to_success_s_median'])}</td><td>{_number(row['success_total_s_median'])}</td>"
+            f"<td>{_number(row['total_s_median'])}</td><td>{won.count(pipeline)} of {len(best)}</td></tr>")
     head = ("<tr><th>Pipeline</th><th>Success, all trials</th>"
             + ("<th>Recall, benchmark trials</th>" if criterion else "") + "<th>Rotation error [deg] median</th>"
-            "<th>Time to success [s] median</th><th>Total time [s] median</th><th>Problems won</th></tr>")
+            "<th>Time to success [s] median</th><th>Total time [s] median, the same trials</th>"
+            "<th>Total time [s] median, all finished trials</th><th>Problems won</th></tr>")
     return f'<table class="sortable" id="overall"><thead>{head}</thead><tbody>{"".join(lines)}</tbody></table>'
 
 
@@ -336,7 +339,8 @@ def _runs_section(runs: results.Runs) -> str:
     )
     notes = "".join(f"<li>{html.escape(note)}, skipped</li>" for note in runs.skipped)
     notes = f"<p>Lines of {results.RUNS} that are not runs:</p><ul>{notes}</ul>" if notes else ""
-    return (f'<h2 id="runs">Environment of each run</h2><table class="runs"><tr>{head}</tr>{body}</table>{notes}')
+    return (f'<h2 id="runs">Environment of each run</h2><div class="scroll"><table class="runs"><tr>{head}</tr>{body}'
+            f'</table></div>{notes}')
 
 
 def _figure(figure: Figure) -> str:
@@ -387,7 +391,8 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 
 
 def _page(rows: list[dict], records: list[RunRecord], best: dict[str, dict], figures: list[Figure],
-          config_text: str, thresholds, palette, runs: str = "") -> str:
+          config_text: str, thresholds, palette, runs: str = "", rule: RankingRule | None = None) -> str:
+    rule = rule or RankingRule.for_threshold(thresholds[0])
     count = len(records)
     problems = len({r["problem"] for r in rows})
     pipelines = len({r["pipeline"] for r in rows})
@@ -396,7 +401,8 @@ def _page(rows: list[dict], records: list[RunRecord], best: dict[str, dict], fig
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>regpipe bench report</title>
 <style>
-body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; max-width: 110em; }}
+body {{ font-family: system-ui, sans-serif; margin: 2em auto; padding: 0 1em; color: #222; max-width: 1200px; }}
+.scroll {{ max-width: 100%; overflow-x: auto; }} pre {{ overflow-x: auto; }}
 table {{ border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0 1.5em; }}
 th, td {{ border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: right; }}
 td {{ white-space: nowrap; }} table.runs td {{ white-space: normal; }}
@@ -412,20 +418,21 @@ pre {{ background: #f7f7f7; padding: 1em; }}
 <h1>regpipe bench report</h1>
 <p>{count} tasks: {problems} problems x {pipelines} pipelines. A trial succeeds when its final rotation error is under
 {thresholds[0]:g} deg and its translation error under {100 * thresholds[1]:g}% of the target's diagonal (errors of
-the final estimate against ground truth). Best pipeline per problem: the highest success rate, then the lowest
-median time to success (the time until the estimate first met both thresholds, end to end: sampling, index, coarse
-stage and the fine registrar's iterations up to that point; a registrar that reports no per-iteration history
-counts its whole time).</p>{_recall_note(records)}
+the final estimate against ground truth).</p>
+<p id="ranking"><b>Ranking, in every table, "best" and "won" here:</b> {html.escape(rule.describe())} Time to
+success: the time until the estimate first met both thresholds, end to end (sampling, index, coarse stage and the
+fine registrar's iterations up to that point; a registrar that reports no per-iteration history counts its whole
+time); the total time beside it is over the same successful trials.</p>{_recall_note(records)}
 <h2 id="pipelines">Pipelines over all problems</h2>
-{_overall(records, best, palette)}
+<div class="scroll">{_overall(records, best, palette, rule)}</div>
 <h2 id="best">Best pipeline per problem</h2>
-{_winners(rows, best, palette)}
+<div class="scroll">{_winners(rows, best, palette, rule)}</div>
 {"".join(_figure(f) for f in first)}
 <h2 id="summary-table">All pipelines</h2>
 <p>Medians and 90th percentiles over the finished trials; &#9733; marks each problem's best. Time to accuracy: the
 registration time at which an iteration first met both thresholds (registrars that report per-iteration history).
 Click a column to sort.</p>
-{_table(rows, best)}
+<div class="scroll">{_table(rows, best)}</div>
 <h2 id="figures">Figures</h2>{"".join(_figure(f) for f in rest)}
 {runs}
 {config}

@@ -38,6 +38,7 @@ COLUMNS = [
     *(_column(stage, 50) for stage in STAGES), "warmup_s_total", "time_to_success_s_median",
 ]
 
+    "success_total_s_median",
 
 def time_to_success(record: RunRecord) -> float | None:
     """How long a successful trial took to meet the thresholds, end to end: the stages before the fine registrar
@@ -114,6 +115,8 @@ def summarise(records: Iterable[RunRecord | dict]) -> list[dict]:
         row["time_to_success_s_median"] = _stat([time_to_success(r) for r in ok], 50)
         rows.append(row)
     rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
+        # the total time over the same, successful, trials: beside time to success, never above it
+        row["success_total_s_median"] = _stat([r.timings.total_s for r in ok if r.success and r.timings], 50)
     return rows
 
 

@@ -24,7 +24,8 @@ regpipe.kit.knn (the sorted k-buffer); for compiled ICP sums, regpipe.kit.reduct
 sums a per-pair *factor*'s terms, as icp, icp-plane and gicp do; ``local_array``: fixed-size
 scratch on the stack, free per pair; ``upper_to_symmetric``).
 
-Also in their modules: regpipe.kit.kdtree (the reference exact index, scipy's), regpipe.kit.surface (the
+Also in their modules: regpipe.kit.scale (lengths from the data: ``point_spacing``, ``DataScale``; a
+component with lengths to choose defines ``scaled(scale)``), regpipe.kit.kdtree (the reference exact index, scipy's), regpipe.kit.surface (the
 surface-ICP base: normals, plane matches, Gauss-Newton step), regpipe.kit.warmup (tiny clouds to compile kernels
 on); conformance checks for a plugin's tests are in regpipe.testing.
 """

@@ -64,31 +64,46 @@ def threshold(text: str) -> float:
     return value
 
 
+WIDE_HELP = ("show every column of the table at full width, however wide the terminal (by default a table fits "
+             "it: cells wrap, and columns of lower priority are left out, as said under the table)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="regpipe", description="Compose and compare point-cloud registration pipelines.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
+                                help="what to do (`regpipe COMMAND --help` tells more)")
 
     plugins = sub.add_parser("plugins", help="list every component and the plugin that provides it")
-    plugins.add_argument("--json", action="store_true")
+    plugins.add_argument("--json", action="store_true",
+                         help="print every component (parameters, distribution, version) and every broken plugin "
+                              "as one JSON list instead of tables")
+    plugins.add_argument("--wide", action="store_true", help=WIDE_HELP)
 
     ds = sub.add_parser("datasets", help="list named datasets, or fetch one")
-    ds.add_argument("--json", action="store_true")
-    ds_sub = ds.add_subparsers(dest="action", parser_class=_Parser)
+    ds.add_argument("--json", action="store_true",
+                    help="print the list (or, with fetch, the name and path) as JSON instead of a table")
+    ds.add_argument("--wide", action="store_true", help=WIDE_HELP)
+    ds_sub = ds.add_subparsers(dest="action", parser_class=_Parser, metavar="ACTION",
+                               help="fetch NAME; without one, list the datasets")
     fetch = ds_sub.add_parser("fetch", help="download a dataset into the cache (checksum verified)")
-    fetch.add_argument("name")
+    fetch.add_argument("name", help="the dataset's name, as `regpipe datasets` lists it (e.g. stanford-dragon)")
 
     sample = sub.add_parser("sample", help="resample one cloud")
     sample.add_argument("input", help="cloud file or dataset:NAME")
     sample.add_argument("--sampler", required=True, help="sampler spec, e.g. 'voxel(size=0.002)'")
     sample.add_argument("--output", required=True, type=Path, help="cloud file to write (.ply, .pcd, .las/.laz, .npy, .xyz/.txt/.csv/.pts text)")
-    sample.add_argument("--seed", type=count(0), default=0)
-    sample.add_argument("--json", action="store_true")
+    sample.add_argument("--seed", type=count(0), default=0,
+                        help="seed of the sampler's random choices (an integer >= 0; default: 0)")
+    sample.add_argument("--json", action="store_true",
+                        help="print the point counts, seconds and output path as one JSON object")
 
     bench = sub.add_parser("bench", help="run a comparative sweep from a TOML config (resumable)")
     bench.add_argument("config", type=Path, help="TOML file (see docs/benchmarks.md)")
     bench.add_argument("--out", type=Path, required=True, help="results folder; rerunning resumes it")
-    bench.add_argument("--executor", choices=("local", "dask"), default="local")
+    bench.add_argument("--executor", choices=("local", "dask"), default="local",
+                       help="where tasks run: local worker processes, or a Dask cluster (--scheduler, else a "
+                            "LocalCluster); default: local")
     bench.add_argument("--workers", type=count(1), default=None, help="worker processes (default: all cores)")
     bench.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
     bench.add_argument("--trials", type=count(1), default=None,
@@ -99,10 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--retry-failed", action="store_true",
                        help="run again the tasks recorded as timeout or error; their old records move to "
                             "DIR/results.retried.jsonl")
-    bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bench.add_argument("--no-progress", action="store_true",
+                       help="no progress bar (the lines about compiling kernels are still printed)")
+    bench.add_argument("--wide", action="store_true", help=WIDE_HELP)
 
     report = sub.add_parser("report", help="rebuild summary.csv, plots and report.html from DIR/results.jsonl")
-    report.add_argument("dir", type=Path)
+    report.add_argument("dir", type=Path, metavar="DIR", help="a results folder written by `regpipe bench --out DIR`")
+    report.add_argument("--wide", action="store_true", help=WIDE_HELP)
 
     run = sub.add_parser("run", help="register SOURCE onto TARGET with one pipeline")
     run.add_argument("source", help="cloud file or dataset:NAME")
@@ -116,7 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--init", type=Path, help="4 x 4 text matrix: initial guess, source -> target")
     run.add_argument("--ground-truth", type=Path, help="4 x 4 text matrix: true transform, source -> target")
     run.add_argument("--output", type=Path, help="write the aligned source cloud to this file (format by suffix, as --output of sample)")
-    run.add_argument("--seed", type=count(0), default=0)
+    run.add_argument("--seed", type=count(0), default=0,
+                     help="seed of the samplers' and registrars' random choices (an integer >= 0; default: 0)")
     run.add_argument("--success-rotation-deg", type=threshold, default=SUCCESS_ROTATION_DEG, metavar="DEG",
                      help="with ground truth: success needs a rotation error below this "
                           f"(default: {SUCCESS_ROTATION_DEG:g}, as bench.success)")
@@ -126,5 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
                           f"diagonal (default: {SUCCESS_TRANSLATION_REL:g}, as bench.success)")
     run.add_argument("--fail-on-miss", action="store_true",
                      help="exit with status 1 when the estimate misses the thresholds (needs ground truth)")
-    run.add_argument("--json", action="store_true")
+    run.add_argument("--json", action="store_true",
+                     help="print the run's record (RunRecord, as in a sweep's results.jsonl) as one JSON object "
+                          "instead of the table and the verdict")
+    run.add_argument("--wide", action="store_true", help=WIDE_HELP)
     return parser

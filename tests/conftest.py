@@ -11,6 +11,20 @@ from regpipe.testing import moved_bunny_files
 
 TESTS = Path(__file__).parent
 TESTPLUGIN = TESTS / "plugins" / "regpipe-testplugin"
+#: The browser test of report.html (tests/test_report.py): a skip of it is said again at the end of the run.
+BROWSER_TEST = "test_report.py::test_the_report_works_in_headless_chromium"
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """A last line when the browser test of report.html was skipped (no Chromium, no Playwright): a warning, not a
+    failure, so that `.ci/run` (which ends with this run) ends by saying what it did not check."""
+    for report in terminalreporter.stats.get("skipped", []):
+        if not report.nodeid.split("[")[0].endswith(BROWSER_TEST):
+            continue
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        reason = reason.removeprefix("Skipped: ")
+        terminalreporter.write_line(f"WARNING: the browser test of report.html was skipped: {reason}",
+                                    yellow=True, bold=True)
 
 
 @pytest.fixture(scope="session")

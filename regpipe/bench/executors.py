@@ -18,8 +18,12 @@ from multiprocessing.connection import wait
 
 from regpipe.bench.task import failed_record, run_task, warm_up
 from regpipe.errors import SpecError, one_line
+from regpipe.kit import warmup
 
 OnResult = Callable[[dict], None]
+#: ``on_note(line, warming)``: a line to show the user (the runner prints it, above its progress bar if any);
+#: ``warming``: the workers are still warming up (compiling) after it.
+OnNote = Callable[[str, bool], None]
 
 
 #: How long a worker may take to start: imports, then compiling every pipeline of the sweep on a cold cache.
@@ -50,9 +54,18 @@ def _worker(conn, warm: str, threads: int) -> None:
     from regpipe.registry import default_registry
 
     default_registry()
-    seconds = sum(warm_up(data) for data in json.loads(warm))
+
+    def compiling(estimate_s: float, measured: bool) -> None:  # numba has started compiling: the parent says so
+        try:
+            conn.send_bytes(json.dumps({"compiling": [estimate_s, measured]}).encode("utf-8"))
+        except OSError:  # the parent is gone: found below
+            pass
+
+    # watched: whether numba compiled anything, or loaded every kernel from its cache (regpipe.kit.warmup.watch)
+    with warmup.watch(compiling, label=f"bench worker: {warm}") as watched:
+        seconds = sum(warm_up(data) for data in json.loads(warm))
     try:
-        conn.send_bytes(json.dumps({"warmup_s": seconds}).encode("utf-8"))
+        conn.send_bytes(json.dumps({"warmup_s": seconds, "compiled": watched.compiled}).encode("utf-8"))
         while True:
             message = conn.recv_bytes()
             record = run_task(json.loads(message))
@@ -64,7 +77,7 @@ def _worker(conn, warm: str, threads: int) -> None:
 class _Slot:
     """One worker process and the task it is running."""
 
-    def __init__(self, context, warm: str, threads: int):
+    def __init__(self, context, warm: str, threads: int, notes: _WarmupNotes | None = None):
         parent, child = context.Pipe()
         self.process = context.Process(target=_worker, args=(child, warm, threads), daemon=True)
         self.process.start()
@@ -74,16 +87,25 @@ class _Slot:
         self.started = 0.0
         self.ready = False
         self.warmup_s = 0.0
+        self.notes = notes
 
     def wait_ready(self, timeout: float = START_TIMEOUT_S) -> None:
-        if not self.ready:
+        deadline = time.perf_counter() + timeout
+        while not self.ready:
             try:
-                if not self.conn.poll(timeout):
+                if not self.conn.poll(max(0.0, deadline - time.perf_counter())):
                     raise RuntimeError(f"a bench worker did not start within {timeout:g} s")
-                self.warmup_s = json.loads(self.conn.recv_bytes())["warmup_s"]
+                message = json.loads(self.conn.recv_bytes())
             except (EOFError, OSError):
                 raise RuntimeError(f"a bench worker died while starting (exit code {self.process.exitcode})") from None
+            if "compiling" in message:  # before its warm-up's end: numba has started compiling
+                if self.notes is not None:
+                    self.notes.compiling(*message["compiling"])
+                continue
+            self.warmup_s = message["warmup_s"]
             self.ready = True
+            if self.notes is not None:
+                self.notes.ready(self.warmup_s, message.get("compiled", 0))
 
     def give(self, payload: dict) -> None:
         self.wait_ready()
@@ -96,6 +118,26 @@ class _Slot:
         if self.process.is_alive():
             self.process.kill()
             self.process.join()
+
+
+class _WarmupNotes:
+    """The lines that say what the workers' warm-up does, each once per sweep: that kernels are compiling (when a
+    worker's numba starts compiling, with about how long that takes), then how long the first worker to be ready
+    took and whether it compiled or loaded every kernel from the cache. Workers started later (after a timeout)
+    warm up quietly."""
+
+    def __init__(self, on_note: OnNote | None):
+        self.on_note, self.said_compiling, self.said_ready = on_note, False, False
+
+    def compiling(self, estimate_s: float, measured: bool) -> None:
+        if not self.said_compiling and not self.said_ready and self.on_note is not None:
+            self.said_compiling = True
+            self.on_note(warmup.compiling_line(estimate_s, measured), True)
+
+    def ready(self, seconds: float, compiled: int) -> None:
+        if not self.said_ready and self.on_note is not None:
+            self.said_ready = True
+            self.on_note(warmup.warmed_line(seconds, compiled), False)
 
 
 class LocalExecutor:
@@ -117,6 +159,7 @@ class LocalExecutor:
         self.time_limit_s = time_limit_s
         self.threads = max(1, (os.cpu_count() or 1) // self.workers)
         self.warmup_s = 0.0
+        self.on_note: OnNote | None = None  # set by the runner: where the lines about the warm-up go
 
     def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
         pending = deque(payloads)
@@ -124,7 +167,8 @@ class LocalExecutor:
             return
         context = multiprocessing.get_context("spawn")  # no fork: worker threads of numpy/numba stay sane
         warm = json.dumps(pipelines_of(pending))
-        slots = [_Slot(context, warm, self.threads) for _ in range(min(self.workers, len(pending)))]
+        self._notes = _WarmupNotes(self.on_note)
+        slots = [_Slot(context, warm, self.threads, self._notes) for _ in range(min(self.workers, len(pending)))]
         try:
             while True:
                 for slot in slots:
@@ -167,7 +211,7 @@ class LocalExecutor:
         self.warmup_s += slot.warmup_s
         slot.warmup_s, slot.payload = 0.0, None
         on_result(record)
-        return _Slot(context, warm, self.threads) if more else slot
+        return _Slot(context, warm, self.threads, self._notes) if more else slot
 
 
 def _run_json(message: str, time_limit_s: float) -> str:
@@ -249,6 +293,7 @@ class DaskExecutor:
         if scheduler is not None:
             _check_address(scheduler)
         self.scheduler, self.workers, self.time_limit_s = scheduler, workers, time_limit_s
+        self.on_note: OnNote | None = None  # set by the runner: where the line about the warm-up goes
 
     def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
         from distributed import Client, LocalCluster, as_completed
@@ -256,6 +301,10 @@ class DaskExecutor:
         payloads = list(payloads)
         if not payloads:
             return
+        if self.on_note is not None:  # the warm-up runs inside each worker's first task: nothing to tell it by here
+            self.on_note("the Dask workers warm up before their first task: compiling regpipe's kernels where their "
+                         f"cache lacks them takes about {warmup.TYPICAL_COMPILE_S:.0f} s on two cores for the default "
+                         "pipeline (outside the time limit; warmup_s in each record)", False)
         cluster = None
         if self.scheduler is None:
             cluster = LocalCluster(n_workers=self.workers or max(1, os.cpu_count() or 1), threads_per_worker=1,

@@ -72,7 +72,14 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
             if retry_failed:  # also when nothing failed: duplicates of an older folder are set aside too
                 results.set_aside(path, retry)
             with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
-                executor.map((payload(config, t, expected[t.key]) for t in todo), on_result)
+                noted = hasattr(executor, "on_note")  # executors that predate it say nothing of their warm-up
+                if noted:
+                    executor.on_note = bar.note
+                try:
+                    executor.map((payload(config, t, expected[t.key]) for t in todo), on_result)
+                finally:
+                    if noted:
+                        executor.on_note = None
         except KeyboardInterrupt:
             outcome = "interrupted"
             raise
@@ -206,7 +213,14 @@ def _log_run(path: Path, make: Callable[[], RunLog], *, failing: bool) -> None:
 
 
 class _Progress:
-    """A rich progress bar with ETA (nothing when disabled)."""
+    """A rich progress bar with ETA (nothing when disabled), and the executor's lines about its warm-up.
+
+    Those lines are printed with or without the bar and a terminal (plain lines on stdout, with the bar's
+    output: compiling on a cold cache can take minutes before the first task, and a pipe would otherwise show
+    nothing all that time); while kernels compile, the bar says so.
+    """
+
+    LABEL = "bench"
 
     def __init__(self, total: int, enabled: bool):
         self.total, self.enabled = total, enabled and total > 0
@@ -225,8 +239,15 @@ class _Progress:
             self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                                      TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), transient=False)
             self.progress.start()
-            self.task = self.progress.add_task("bench", total=self.total)
+            self.task = self.progress.add_task(self.LABEL, total=self.total)
         return self
+
+    def note(self, line: str, warming: bool) -> None:
+        if self.enabled:
+            self.progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
+            self.progress.update(self.task, description="compiling kernels" if warming else self.LABEL)
+        else:
+            print(line, flush=True)
 
     def advance(self, record: RunRecord) -> None:
         if self.enabled:

@@ -1,4 +1,6 @@
-"""Per (problem, pipeline) statistics of a sweep's records, as rows, CSV and a terminal table; runs.jsonl as rows.
+"""Per (problem, pipeline) statistics of a sweep's records, as rows and CSV; runs.jsonl as rows.
+
+The terminal table of these rows is regpipe.cli.tables.bench_table (it fits the console).
 
 The columns are made of the record's own field names (STATISTICS, STAGES), so a summary row's keys are
 written once, here, from those of regpipe/record.py.
@@ -36,9 +38,9 @@ COLUMNS = [
     *(_column(field, q) for field, qs in STATISTICS for q in qs),
     *(_column(f"coarse_{field}", q) for field, qs in COARSE_STATISTICS for q in qs),
     *(_column(stage, 50) for stage in STAGES), "warmup_s_total", "time_to_success_s_median",
+    "success_total_s_median",
 ]
 
-    "success_total_s_median",
 
 def time_to_success(record: RunRecord) -> float | None:
     """How long a successful trial took to meet the thresholds, end to end: the stages before the fine registrar
@@ -113,10 +115,10 @@ def summarise(records: Iterable[RunRecord | dict]) -> list[dict]:
         # compiling before the timed stages, outside every stage time: the first tasks in a process pay it
         row["warmup_s_total"] = sum((r.timings and r.timings.warmup_s) or 0.0 for r in group)
         row["time_to_success_s_median"] = _stat([time_to_success(r) for r in ok], 50)
-        rows.append(row)
-    rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
         # the total time over the same, successful, trials: beside time to success, never above it
         row["success_total_s_median"] = _stat([r.timings.total_s for r in ok if r.success and r.timings], 50)
+        rows.append(row)
+    rows.sort(key=lambda r: (r["problem"], r["pipeline"]))
     return rows
 
 
@@ -135,31 +137,6 @@ def _fmt(value, digits=3) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}g}"
     return str(value)
-
-
-def table(rows: list[dict]):
-    """Terminal table: medians (p90 in summary.csv), stage times as sample/index/register (coarse+register)."""
-    from rich.markup import escape
-    from rich.table import Table
-
-    recall = any(r.get("recall_rate") is not None for r in rows)  # a column only where a benchmark criterion judged
-    t = Table(title="regpipe bench: medians over trials")
-    for column in ["problem", "pipeline", "success", *(["recall"] if recall else []), "rot err deg", "trans err rel",
-                   "iters", "to acc. s", "total s", "sample/index/register s", "timeout/error"]:
-        t.add_column(column, no_wrap=column in ("problem", "pipeline"))
-    for r in rows:
-        recalled = [] if not recall else [
-            "-" if r.get("recall_rate") is None else f"{r['recall_rate']:.0%} of {r['trials']}"]
-        t.add_row(
-            escape(r["problem"]), escape(r["pipeline"]), f"{r['success_rate']:.0%} of {r['trials']}", *recalled,
-            _fmt(r["rotation_error_deg_median"], 2), _fmt(r["translation_error_rel_median"], 2),
-            _fmt(r["iterations_median"]), _fmt(r["time_to_accuracy_s_median"], 2), _fmt(r["total_s_median"], 2),
-            "/".join(_fmt(r[k], 2) for k in ("sample_s_median", "index_build_s_median"))
-            + "/" + ("" if r.get("coarse_s_median") is None else f"{_fmt(r['coarse_s_median'], 2)}+")
-            + _fmt(r["register_s_median"], 2),
-            f"{r['timeouts']}/{r['errors']}",
-        )
-    return t
 
 
 # runs.jsonl: one row per invocation ------------------------------------------------

@@ -16,7 +16,6 @@ def cmd_bench(args) -> int:
     from regpipe.bench.config import check_components
     from regpipe.bench.executors import DaskExecutor, LocalExecutor
     from regpipe.bench.report import build_report
-    from regpipe.bench.summary import table
 
     config = load_config(args.config)
     if args.trials is not None:
@@ -33,7 +32,7 @@ def cmd_bench(args) -> int:
     counts = run_bench(config, args.out, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
     rows = build_report(args.out)
     console = tables.console()
-    console.print(table(rows))
+    tables.show_bench(console, rows, wide=args.wide)
     retried = f"{counts['retried']} retried, " if args.retry_failed or counts["retried"] else ""
     changed = (f"{counts['changed']} rerun because their configuration changed (old records in "
                f"results.stale.jsonl), " if counts.get("changed") else "")
@@ -61,9 +60,8 @@ def _verdict(errors: int, out) -> int:
 
 def cmd_report(args) -> int:
     from regpipe.bench.report import build_report
-    from regpipe.bench.summary import table
 
     rows = build_report(args.dir)
-    tables.console().print(table(rows))
+    tables.show_bench(tables.console(), rows, wide=args.wide)
     print(f"wrote {args.dir}/summary.csv, report.html and the PNGs")
     return 0

@@ -42,17 +42,15 @@ def cmd_plugins(args) -> int:
         return 0
     console = tables.console()
     components = [r for r in rows if r["status"] == "ok"]
-    console.print(tables.table(
-        "regpipe components (a name several distributions provide is spelt DIST:NAME)",
-        ["kind", "name", "parameters: type = default  (doc)", "distribution"],
+    tables.show(
+        console, "regpipe components (a name several distributions provide is spelt DIST:NAME)",
+        ["kind", "name", "parameters: type = default  (doc)", tables.Column("distribution", 1)],
         [[r["kind"], _shown_name(r), "\n".join(_parameter_line(q) for q in r["parameters"]) or "-",
-          f"{r['distribution'] or r['plugin']} {r['version'] or ''}".strip()] for r in components],
-    ))
+          f"{r['distribution'] or r['plugin']} {r['version'] or ''}".strip()] for r in components], wide=args.wide)
     broken = [r for r in rows if r["status"] == "broken"]
     if broken:
-        console.print(tables.table("broken plugins (their components cannot be used)",
-                                   ["plugin", "distribution", "error"],
-                                   [[r["plugin"], r["distribution"], r["error"]] for r in broken]))
+        tables.show(console, "broken plugins (their components cannot be used)", ["plugin", "distribution", "error"],
+                    [[r["plugin"], r["distribution"], r["error"]] for r in broken], wide=args.wide)
     return 0
 
 
@@ -103,11 +101,10 @@ def cmd_datasets(args) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    tables.console().print(tables.table(
-        "regpipe datasets",
-        ["name", "points", "where", "description"],
+    tables.show(
+        tables.console(), "regpipe datasets",
+        ["name", tables.Column("points", 1), "where", "description"],
         [[r["name"], r["points"] or "", "bundled" if r["bundled"] else (r["path"] or
           ("not here: `regpipe datasets fetch`" if r["downloadable"] else f"not here: set ${datasets.DATA_DIR_ENV}")),
-          r["description"]] for r in rows],
-    ))
+          r["description"]] for r in rows], wide=args.wide)
     return 0

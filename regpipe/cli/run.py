@@ -18,6 +18,7 @@ from regpipe import datasets
 from regpipe.cli import clouds, tables
 from regpipe.cli.parser import UsageError
 from regpipe.io import write_cloud
+from regpipe.kit import warmup
 from regpipe.kit.convergence import rms_motion
 from regpipe.kit.scale import scaled
 from regpipe.metrics import rotation_error_deg
@@ -42,7 +43,9 @@ def cmd_run(args) -> int:
     if truth is None and args.fail_on_miss:
         raise UsageError("--fail-on-miss needs ground truth: --ground-truth FILE, or two datasets whose poses are "
                          "known (dataset:stanford-bunny-scans/...)")
-    report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
+    # stderr, so that --json's stdout stays the record: a line when numba starts compiling, one when that is done
+    with warmup.watch(_say_compiling, label=_warmup_label(pipeline), on_warmed=_say_compiled) as warmed:
+        report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
     if args.output:
         write_cloud(args.output, source.transformed(report.result.transform))
     thresholds = (args.success_rotation_deg, args.success_translation_rel)
@@ -54,12 +57,27 @@ def cmd_run(args) -> int:
     if args.json:
         print(json.dumps(record.to_dict()))
     else:
-        _print_run(record)
+        _print_run(record, warmed, wide=args.wide)
         _print_verdict(record, thresholds)
         for line in hints(record, Cause.of(report, pipeline, source, parse_spec(args.registrar, where="--registrar")), coarse=args.coarse is not None,
                           init=args.init is not None):
             tables.print_line(f"hint: {line}")
     return 1 if args.fail_on_miss and record.success is False else 0
+
+
+def _warmup_label(pipeline: Pipeline) -> str:
+    """What a run warms up, for the compile time kept beside numba's cache (the parts' reprs: their parameters)."""
+    return "run: " + " | ".join(repr(part) for part in (pipeline.sampler, pipeline.target_sampler, pipeline.index,
+                                                         pipeline.coarse, pipeline.registrar))
+
+
+def _say_compiling(estimate_s: float, measured: bool) -> None:
+    print(f"regpipe: {warmup.compiling_line(estimate_s, measured)}", file=sys.stderr, flush=True)
+
+
+def _say_compiled(warmed: warmup.Watch) -> None:
+    if warmed.compiled:  # a run that loads from the cache says so in its table only
+        print(f"regpipe: {warmup.warmed_line(warmed.seconds, warmed.compiled)}", file=sys.stderr, flush=True)
 
 
 @attrs.frozen
@@ -154,7 +172,15 @@ def _stopped(stop_reason: str | None, converged: bool | None) -> str:
     return f"{stop_reason} ({'converged' if converged else 'not converged'})"
 
 
-def _print_run(record: RunRecord) -> None:
+def _warmup_note(warmed: warmup.Watch | None) -> str:
+    """After the warm-up's seconds: whether numba compiled (a cache miss, counted by regpipe.kit.warmup.watch) or
+    loaded everything from its cache; nothing when nothing was warmed (warm already in this process)."""
+    if warmed is None or not warmed.warmed:
+        return ""
+    return " (compiled; cached for later runs)" if warmed.compiled else " (loaded from cache)"
+
+
+def _print_run(record: RunRecord, warmed: warmup.Watch | None = None, *, wide: bool = False) -> None:
     t = record.timings
     rows = [
         ["stop reason", _stopped(record.stop_reason, record.converged)],
@@ -181,10 +207,9 @@ def _print_run(record: RunRecord) -> None:
     times = [t.sample_s, t.index_build_s, t.register_s, t.total_s] if t.coarse_s is None else [
         t.sample_s, t.index_build_s, t.coarse_s, t.register_s, t.total_s]
     rows += [[f"time: {stages} [s]", " / ".join(f"{v:.3f}" for v in times)],
-             ["warm-up before timing [s]", f"{t.warmup_s:.3f}" + (" (compiled; cached for later runs)"
-                                                                 if t.warmup_s >= 1.0 else "")]]
+             ["warm-up before timing [s]", f"{t.warmup_s:.3f}" + _warmup_note(warmed)]]
     console = tables.console()
-    console.print(tables.table("regpipe run", ["", "value"], rows))
+    tables.show(console, "regpipe run", ["", "value"], rows, wide=wide)
     if record.chosen is not None:
         console.print(chosen_line(record.chosen), highlight=False, soft_wrap=True)
     if record.notes:

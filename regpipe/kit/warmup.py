@@ -13,26 +13,53 @@ report compilation beside the stage times instead of inside them.  The tiny
 clouds below are what the built-ins warm up on: they have the same array types
 and flags as the pipeline's data (read-only float64 points, int64 faces), so
 what is compiled for them is what a real run calls.
+
+Whether a warm-up compiled or loaded its kernels from numba's on-disk cache is
+told by numba itself: :func:`watch` counts numba's ``numba:compile`` events
+(its documented event API), which numba fires in ``Dispatcher.compile`` only
+after its cache had no entry for the signature, around the real compilation; a
+load from the cache fires none.  So a watched warm-up with no such event
+compiled nothing (it loaded from the cache, or was warm already).  The seconds
+of the last warm-up that compiled are kept beside numba's cache
+(:data:`TIMES_FILE`), so the line that says it is compiling can say how long
+it took here last time.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
+import os
 import threading
 import time
+from collections.abc import Callable, Iterator
 from functools import cache
+from pathlib import Path
 
+import attrs
 import numpy as np
+from numba.core import event  # numba's event API: "numba:compile" is fired around real compilations only
 
 from regpipe.cloud import PointCloud
+from regpipe.files import atomic_write
 from regpipe.kit.kdtree import KDTreeIndex
 
 _warm: set[tuple[type, str]] = set()  # see _key
 _lock = threading.Lock()  # Dask runs tasks in threads; warm each component once
 
+#: What a first compile takes when none was measured here: the default pipeline (warm-kdtree, icp-plane) on two
+#: cores with an empty NUMBA_CACHE_DIR, 50 s measured (README).
+TYPICAL_COMPILE_S = 50.0
+#: Beside numba's cache: the seconds of the last warm-up that compiled, by what was warmed (see watch's label).
+TIMES_FILE = "regpipe-compile-times.json"
+_KEPT_TIMES = 64  # labels remembered, the latest
+
 
 def warm_up(*components: object) -> float:
     """Warm each component up (once per process); the seconds spent, 0.0 when all were warm."""
     start = time.perf_counter()
+    warmed = False
     for component in components:
         method = getattr(component, "warm_up", None)
         if not callable(method):
@@ -41,9 +68,164 @@ def warm_up(*components: object) -> float:
         with _lock:
             if key in _warm:
                 continue
-            method()
+            _watched(method)
             _warm.add(key)
+            warmed = True
+    if warmed:
+        for watched in list(_watches):
+            if watched.on_warmed is not None:
+                watched.on_warmed(watched)
     return time.perf_counter() - start
+
+
+@attrs.define(eq=False)
+class Watch:
+    """What the warm-ups inside :func:`watch` did: components warmed up, their seconds, numba's compilations."""
+
+    label: str | None = None
+    on_compiling: Callable[[float, bool], None] | None = None
+    on_warmed: Callable[[Watch], None] | None = None
+    warmed: int = 0  # components warmed up (not warm before)
+    seconds: float = 0.0  # the seconds their warm-ups took
+    compiled: int = 0  # numba compilations in them (cache misses); 0: all loaded from the cache
+    announced: bool = False  # on_compiling was called
+
+    def estimate(self) -> tuple[float, bool]:
+        """Seconds a compile of what is warmed here should take, and whether that was measured on this machine
+        (else it is TYPICAL_COMPILE_S)."""
+        seconds = None if self.label is None else measured_compile_s(self.label)
+        return (TYPICAL_COMPILE_S, False) if seconds is None else (seconds, True)
+
+
+_watches: list[Watch] = []
+
+
+@contextlib.contextmanager
+def watch(on_compiling: Callable[[float, bool], None] | None = None, *, label: str | None = None,
+          on_warmed: Callable[[Watch], None] | None = None) -> Iterator[Watch]:
+    """Watch the warm-ups run inside: the :class:`Watch` counts what they warmed and compiled.
+
+    ``on_compiling(estimate_s, measured)`` is called once, when numba starts compiling the first kernel (not
+    when everything loads from the cache), with :meth:`Watch.estimate`; ``on_warmed(watch)`` after each
+    :func:`warm_up` call that warmed something.  ``label`` names what is warmed (a pipeline, a sweep's
+    pipelines): when the warm-ups compiled, their seconds are kept under it beside numba's cache, for the next
+    estimate of that label.
+    """
+    watched = Watch(label, on_compiling, on_warmed)
+    _watches.append(watched)
+    try:
+        yield watched
+    finally:
+        _watches.remove(watched)
+    if watched.compiled and label is not None:
+        remember_compile_s(label, watched.seconds)
+
+
+def compiling_line(estimate_s: float, measured: bool) -> str:
+    """The line that says kernels are being compiled, and about how long that takes."""
+    about = (f"about {estimate_s:.0f} s, as measured here last time" if measured
+             else f"about {estimate_s:.0f} s on two cores for the default pipeline")
+    return f"compiling regpipe's kernels once for this machine ({about}; later runs load them from the cache)"
+
+
+def warmed_line(seconds: float, compiled: int) -> str:
+    """The line after a warm-up: compiled, or loaded from the cache (no numba compilation at all)."""
+    if compiled:
+        return f"kernels compiled in {seconds:.1f} s (cached for later runs)"
+    return f"kernels loaded from cache in {seconds:.1f} s"
+
+
+def _watched(method: Callable[[], object]) -> None:
+    """Run one component's warm-up; with watches open, time it and count numba's compilations in it."""
+    if not _watches:
+        method()
+        return
+    counter = _Compilations()
+    start = time.perf_counter()
+    try:
+        with event.install_listener("numba:compile", counter):
+            method()
+    finally:
+        spent = time.perf_counter() - start
+        for watched in list(_watches):
+            watched.seconds += spent
+            watched.compiled += counter.count
+    for watched in list(_watches):
+        watched.warmed += 1
+
+
+def _announce() -> None:
+    for watched in list(_watches):
+        if not watched.announced:
+            watched.announced = True
+            if watched.on_compiling is not None:
+                watched.on_compiling(*watched.estimate())
+
+
+class _Compilations(event.Listener):
+    """Counts the compilations numba starts on this thread (another thread's are not this warm-up's)."""
+
+    def __init__(self):
+        self.thread, self.count = threading.get_ident(), 0
+
+    def on_start(self, started) -> None:
+        if threading.get_ident() == self.thread:
+            self.count += 1
+            if self.count == 1:
+                _announce()
+
+    def on_end(self, ended) -> None:
+        pass
+
+
+def _times_path() -> Path | None:
+    """TIMES_FILE beside numba's cache: in NUMBA_CACHE_DIR when set, else in the __pycache__ folder beside the kit's
+    sources, where numba caches them by default; None when that folder cannot be written (nor can numba's cache)."""
+    import numba
+
+    folder = numba.config.CACHE_DIR
+    if folder:
+        return Path(folder) / TIMES_FILE
+    here = Path(__file__).parent / "__pycache__"
+    return here / TIMES_FILE if os.access(here, os.W_OK) else None
+
+
+def _times() -> dict[str, float]:
+    path = _times_path()
+    try:
+        data = json.loads(path.read_text(encoding="utf-8")) if path is not None else {}
+    except (OSError, ValueError):  # none yet, or unreadable: no measurement
+        return {}
+    if not isinstance(data, dict):
+        return {}
+    return {k: float(v) for k, v in data.items() if isinstance(v, (int, float)) and not isinstance(v, bool)
+            and 0 < v < float("inf")}
+
+
+def _digest(label: str) -> str:
+    return hashlib.sha256(label.encode("utf-8")).hexdigest()[:16]
+
+
+def measured_compile_s(label: str) -> float | None:
+    """The seconds the last warm-up of ``label`` that compiled took on this machine; None when none is kept."""
+    return _times().get(_digest(label))
+
+
+def remember_compile_s(label: str, seconds: float) -> None:
+    """Keep ``seconds`` as ``label``'s compile time beside numba's cache (nothing when it cannot be written)."""
+    path = _times_path()
+    if path is None:
+        return
+    times = _times()
+    times.pop(_digest(label), None)
+    times[_digest(label)] = round(seconds, 3)
+    kept = dict(list(times.items())[-_KEPT_TIMES:])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path, "w", encoding="utf-8") as stream:
+            json.dump(kept, stream)
+    except OSError:  # a read-only cache folder: the next estimate is the typical one
+        pass
 
 
 def _key(component: object) -> tuple[type, str]:

@@ -22,6 +22,8 @@ are compiled before timing.  Open3D needs libusb-1.0 loaded first (libusb-packag
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import json
 import statistics

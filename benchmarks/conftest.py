@@ -17,6 +17,8 @@ gives every round (and one warm-up round) a fresh object from an untimed setup.
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import functools
 import os
 import shlex

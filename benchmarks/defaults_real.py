@@ -63,6 +63,8 @@ a rotation block orthonormal only to ~1e-6 are projected onto SO(3) first (``ort
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import functools
 import glob

@@ -19,6 +19,8 @@ needs libusb-1.0, which libusb-package ships and is loaded first.
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import json
 import os

@@ -23,6 +23,8 @@ medians and the ratio to Open3D.
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import json
 import os

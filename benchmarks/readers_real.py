@@ -22,6 +22,8 @@ row.  Prints the markdown table (and writes it to OUT.md when asked); exits 1 wh
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import contextlib
 import os

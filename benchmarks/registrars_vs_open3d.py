@@ -24,6 +24,8 @@ and each regpipe time as a ratio to Open3D's same method.
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import json
 import os

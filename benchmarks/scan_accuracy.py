@@ -12,6 +12,8 @@ are not installed are skipped.
 
 from __future__ import annotations
 
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
 import argparse
 import itertools
 import sys

@@ -7,7 +7,11 @@
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from regpipe import datasets, kit
+from regpipe import runtime
+
+runtime.configure()  # numba's pool (started at its first parallel run) and later OpenMP runtimes wait passively
+
+from regpipe import datasets, kit  # noqa: E402
 from regpipe.cloud import PointCloud
 from regpipe.component import Component, Param
 from regpipe.errors import DatasetError, InputError, PluginError, RegpipeError, SpecError

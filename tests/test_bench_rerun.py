@@ -113,6 +113,9 @@ def test_each_invocation_logs_one_run(swept):
         assert "numpy" not in plugin["libraries"] and "regpipe" not in plugin["libraries"]  # only what it wraps
     if "regpipe-open3d" in plugins:
         assert plugins["regpipe-open3d"]["libraries"]["open3d"] == metadata.version("open3d")
+    # the parallel runtimes' settings the workers inherited: the command set the passive wait policy (regpipe.runtime)
+    assert env["runtime"]["OMP_WAIT_POLICY"] == os.environ.get("OMP_WAIT_POLICY") is not None
+    assert {"GOMP_SPINCOUNT", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "numba_threading_layer"} <= set(env["runtime"])
 
 
 @pytest.mark.slow  # the sweeps of `swept`

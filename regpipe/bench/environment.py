@@ -13,6 +13,7 @@ from importlib import metadata
 
 import attrs
 
+from regpipe import runtime
 from regpipe.registry import ENTRY_POINT_GROUP
 from regpipe.result import json_safe
 
@@ -39,6 +40,10 @@ class Environment:
     regpipe: str | None
     libraries: dict[str, str | None]  # CORE_LIBRARIES -> version (None: not installed)
     plugins: tuple[Plugin, ...]
+    # the parallel runtimes' settings the workers started with (regpipe.runtime.in_effect): OMP_WAIT_POLICY,
+    # GOMP_SPINCOUNT, KMP_BLOCKTIME, OMP_NUM_THREADS, NUMBA_NUM_THREADS, NUMBA_THREADING_LAYER as set (None: unset),
+    # numba_num_threads, numba_threading_layer (None: no parallel region run in this process), set_by_regpipe
+    runtime: dict = attrs.field(factory=dict)
 
     def to_dict(self) -> dict:
         return json_safe(attrs.asdict(self))  # tuples as lists: plain JSON data
@@ -53,6 +58,7 @@ def gather() -> Environment:
         regpipe=_version(OWN_DISTRIBUTION),
         libraries={name: _version(name) for name in CORE_LIBRARIES},
         plugins=plugins(),
+        runtime=runtime.in_effect(),
     )
 
 

@@ -16,6 +16,7 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from multiprocessing.connection import wait
 
+from regpipe import runtime
 from regpipe.bench.task import failed_record, run_task, warm_up
 from regpipe.errors import SpecError, one_line
 from regpipe.kit import warmup
@@ -42,6 +43,7 @@ def _worker(conn, warm: str, threads: int) -> None:
     # Start-up first: a share of the cores, imports, then every pipeline of the sweep warmed up (compiled), so
     # none of it counts against a task's limit and a task killed for its limit leaves the compiled cache for
     # the next. Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
+    runtime.configure()  # before numba's pool and any plugin's OpenMP start (inherited from the parent, else set)
     import signal
 
     import numba
@@ -219,6 +221,7 @@ def _run_json(message: str, time_limit_s: float) -> str:
 
     The warm-up (compiling on a fresh worker) is outside the limit and goes into the record's timings.
     """
+    runtime.configure()  # a worker of a remote cluster started without it: effective before its first parallel run
     data = json.loads(message)
     warmup_s = warm_up(data)
     box: list[dict] = []
@@ -307,8 +310,11 @@ class DaskExecutor:
                          "pipeline (outside the time limit; warmup_s in each record)", False)
         cluster = None
         if self.scheduler is None:
+            # the workers' parallel runtimes wait passively (regpipe.runtime), set before each worker process starts
+            runtime.configure()
             cluster = LocalCluster(n_workers=self.workers or max(1, os.cpu_count() or 1), threads_per_worker=1,
-                                   host="127.0.0.1", dashboard_address=None, processes=True)
+                                   host="127.0.0.1", dashboard_address=None, processes=True,
+                                   env=runtime.wait_variables())
         try:
             with Client(self.scheduler or cluster, timeout="30s") as client:
                 futures = [client.submit(_run_json, json.dumps(p), self.time_limit_s, pure=False) for p in payloads]

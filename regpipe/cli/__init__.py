@@ -16,6 +16,7 @@ import signal
 import sys
 import threading
 
+from regpipe import runtime
 from regpipe.cli.bench import cmd_bench, cmd_report
 from regpipe.cli.listing import cmd_datasets, cmd_plugins
 from regpipe.cli.parser import UsageError, build_parser
@@ -40,6 +41,7 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    runtime.configure()  # first: before any plugin or numba pool starts an OpenMP runtime (regpipe.runtime)
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
     if threading.current_thread() is threading.main_thread():

@@ -84,3 +84,51 @@ def test_identity_returns_a_new_cloud_of_the_same_arrays(bunny):
 def test_bad_parameters_name_the_parameter(spec, message):
     with pytest.raises(SpecError, match=message):
         regpipe.create("sampler", spec)
+
+
+def reference_voxel(points, size, normals=None):
+    """The voxel sampler written out plainly in numpy: np.unique of the cells, sums in point order."""
+    origin = points.min(axis=0) - 0.5 * size
+    cells = np.floor((points - origin) / size).astype(np.int64)
+    _, voxel, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    voxel = voxel.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, voxel, points)
+    centroids = sums / counts[:, None]
+    if normals is None:
+        return centroids, None
+    normal_sums = np.zeros((len(counts), 3))
+    np.add.at(normal_sums, voxel, normals)
+    length = np.linalg.norm(normal_sums, axis=1, keepdims=True)
+    return centroids, np.divide(normal_sums, length, out=np.zeros_like(normal_sums), where=length > 0)
+
+
+def _unit(rng, count):
+    normals = rng.normal(size=(count, 3))
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def _voxel_cases():
+    rng = np.random.default_rng(11)
+    yield "random", rng.uniform(-1, 1, size=(5000, 3)), 0.1, True
+    yield "random-fine", rng.normal(size=(20000, 3)), 0.01, True  # mostly one point per voxel: the table grows
+    yield "far-from-origin", 1e6 + rng.uniform(0, 1, size=(3000, 3)), 0.05, True
+    yield "single-point", np.array([[0.3, -2.0, 7.5]]), 0.5, True
+    yield "one-voxel", 2.0 + 0.01 * rng.uniform(size=(4000, 3)), 1.0, True  # many points in one voxel
+    yield "shuffled-grid", rng.permutation(np.indices((12, 9, 7)).reshape(3, -1).T * 0.1), 0.1, False
+    yield "no-normals", rng.uniform(0, 5, size=(3000, 3)), 0.3, False
+
+
+@pytest.mark.parametrize("name, points, size, with_normals", list(_voxel_cases()), ids=lambda v: v if isinstance(v, str) else "")
+def test_voxel_equals_a_plain_numpy_reference(name, points, size, with_normals):
+    normals = _unit(np.random.default_rng(3), len(points)) if with_normals else None
+    out = sample(f"voxel(size={size!r})", PointCloud(points, normals=normals))
+    centroids, reference_normals = reference_voxel(points, size, normals)
+    assert len(out) == len(centroids)
+    np.testing.assert_allclose(out.points, centroids, rtol=0, atol=1e-12 * max(1.0, np.abs(points).max()))
+    np.testing.assert_array_equal(out.points, centroids)  # same order (the cells' lexicographic), same sums
+    if with_normals:
+        np.testing.assert_allclose(out.normals, reference_normals, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(out.normals, axis=1), 1.0, atol=1e-12)
+    else:
+        assert out.normals is None

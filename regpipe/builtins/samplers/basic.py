@@ -77,34 +77,64 @@ class VoxelSampler:
         size = self.size if self.size is not None else edge_for(points, self.points)
         if size is None:  # as many points asked for as there are: every voxel holds one
             return cloud.select(np.arange(len(cloud)))
-        voxel, counts = _voxels(points, size)
-        centroids = _sum_by(voxel, points, len(counts)) / counts[:, None]
+        counts, sums, normal_sums = _grid(points, size, cloud.normals)
+        centroids = sums / counts[:, None]
         normals = None
         if cloud.normals is not None:
-            sums = _sum_by(voxel, cloud.normals, len(counts))
-            length = np.linalg.norm(sums, axis=1, keepdims=True)
-            normals = np.divide(sums, length, out=np.zeros_like(sums), where=length > 0)
+            length = np.linalg.norm(normal_sums, axis=1, keepdims=True)
+            normals = np.divide(normal_sums, length, out=np.zeros_like(normal_sums), where=length > 0)
         return PointCloud(centroids, normals=normals)
+
+    def warm_up(self) -> None:
+        """Compile (or load) the grouping kernel (see regpipe.kit.warmup), on points with normals and without."""
+        from regpipe.kit.warmup import tiny_cloud  # imports numba: only when warming up
+
+        cloud = tiny_cloud()
+        _grid(cloud.points, 0.3, None)
+        _grid(cloud.points, 0.3, cloud.points)
 
 
 #: How close to the asked-for count ``voxel(points=N)`` keeps (relative).
 POINTS_TOLERANCE = 0.02
 
 
-def _voxels(points: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
-    """Each point's voxel number and each voxel's point count, for edge ``size``."""
-    origin = points.min(axis=0) - 0.5 * size
+def _voxels(points: np.ndarray, size: float) -> np.ndarray:
+    """Each occupied voxel's point count, for edge ``size``."""
+    counts, _, _ = _grid(points, size, None)
+    return counts
+
+
+def _grid(points: np.ndarray, size: float, normals: np.ndarray | None):
+    """Each occupied voxel's point count, the sums of its points and of its normals (None without normals),
+    for edge ``size``; the voxels in the order of their cell (x, then y, then z), as np.unique of the keys gave.
+
+    One hashing pass over the points (voxel_kernel.voxel_sums): bitwise the numbers that np.unique of the keys
+    and np.bincount gave before (tests/test_samplers.py checks them against a plain numpy reference).
+    """
+    from regpipe.builtins.samplers.voxel_kernel import bounds, voxel_sums  # numba: imported when first used
+
+    points = _frozen(points)
+    low, high = bounds(points)
+    origin = low - 0.5 * size
     # Judge the grid in floating point first: a cast of too many cells to int64 would silently wrap.
     with np.errstate(over="ignore"):
-        cells_per_axis = np.ptp(points, axis=0) / size + 2.0  # + the half-voxel margin and the floor
+        cells_per_axis = (high - low) / size + 2.0  # + the half-voxel margin and the floor
         too_many = float(np.prod(cells_per_axis)) >= 2.0**62  # inf on overflow: also too many
     if too_many:
-        raise InputError(f"voxel size {size} is too small for a cloud of extent {np.ptp(points, axis=0)}")
-    cells = np.floor((points - origin) / size).astype(np.int64)
-    extent = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, voxel, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    return voxel, counts
+        raise InputError(f"voxel size {size} is too small for a cloud of extent {high - low}")
+    # The largest cell on each axis is the largest point's: floor((x - origin) / size) never decreases with x.
+    extent = np.floor((high - origin) / size).astype(np.int64) + 1
+    return voxel_sums(points, None if normals is None else _frozen(normals), origin, float(size), extent)
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    """A read-only, C-ordered float64 view (or copy): the one array type the kernel is compiled for, as a
+    PointCloud's arrays are (a writable array would compile a second specialisation)."""
+    array = np.ascontiguousarray(array, dtype=np.float64)
+    if array.flags.writeable:
+        array = array.view()
+        array.flags.writeable = False
+    return array
 
 
 def edge_for(points: np.ndarray, wanted: int, steps: int = 30) -> float | None:
@@ -116,14 +146,17 @@ def edge_for(points: np.ndarray, wanted: int, steps: int = 30) -> float | None:
     """
     if wanted >= len(points):
         return None
-    extent = float(np.max(np.ptp(points, axis=0)))
+    from regpipe.builtins.samplers.voxel_kernel import bounds
+
+    lowest, highest = bounds(_frozen(points))
+    extent = float(np.max(highest - lowest))
     if not extent > 0.0:  # one place: one voxel
         return 1.0
     low, high = extent * 1e-6, extent * 2.0  # high keeps one point; low (nearly) every one
     best, best_miss = high, math.inf
     for _ in range(steps):
         size = math.sqrt(low * high)
-        _, counts = _voxels(points, size)
+        counts = _voxels(points, size)
         kept = len(counts)
         miss = abs(kept - wanted) / wanted
         if kept <= wanted * (1 + POINTS_TOLERANCE) and miss < best_miss:
@@ -132,10 +165,6 @@ def edge_for(points: np.ndarray, wanted: int, steps: int = 30) -> float | None:
             break
         low, high = (size, high) if kept > wanted else (low, size)
     return best
-
-
-def _sum_by(groups: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
-    return np.stack([np.bincount(groups, weights=values[:, j], minlength=count) for j in range(3)], axis=1)
 
 
 @hookimpl

@@ -1,6 +1,6 @@
 """Do libraries sharing a process slow each other down? regpipe / Open3D time ratios, three ways.
 
-    python benchmarks/interference.py [--repeats 9] [--only lidar,bunny] [--no-passive | --both] [--json OUT]
+    python benchmarks/interference.py [--repeats 15] [--only lidar,bunny] [--no-passive | --both] [--json OUT]
 
 Contenders: regpipe's default pipeline ``regpipe.Pipeline()`` (icp-plane, no parameter given) and
 ``regpipe.Pipeline(registrar="icp")``, against Open3D's point-to-plane ICP (``estimate_normals()`` with its default
@@ -22,7 +22,9 @@ ways so that drifting load falls on all of them alike; medians of ``--repeats`` 
 - ``... + busy``: both again with one CPU-bound process beside them (``python -c 'while True: pass'``).
 
 The ratio is regpipe's median over Open3D's; "vs separate" compares each way's ratio with the separate-process one
-without the busy process (issue 25's acceptance: one process within 10%, beside a busy process within 25%).  The
+under the same load (``one process + busy`` with ``separate + busy``: each library alone slows by its own amount
+beside a busy process, and that is not interference between them; issue 25's acceptance: one process within 10%,
+beside a busy process within 25%).  The
 workers run with regpipe.runtime's settings (regpipe.runtime.configure, this script's first line, and
 ``import regpipe``); ``--no-passive`` runs them without (the libraries' own defaults: libgomp spins about 3 ms after
 each parallel region), ``--both`` runs both.  The machine's load (os.getloadavg) is printed for each variant, quiet
@@ -197,7 +199,7 @@ WAYS = ("separate", "one process", "separate + busy", "one process + busy")
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--only", default=",".join(PROBLEMS), help="comma list of: " + ", ".join(PROBLEMS))
     variant = parser.add_mutually_exclusive_group()
     variant.add_argument("--no-passive", action="store_true",
@@ -228,10 +230,13 @@ def main(argv=None) -> int:
               f"{'vs separate':>12}")
         for problem in only:
             points = "/".join(str(n) for n in found["workers"]["both"]["points"][problem])
-            reference = {c: found["medians"]["separate", problem][c] / found["medians"]["separate", problem]["open3d"]
-                         for c in REGPIPE}
+            def ratios(way):
+                m = found["medians"][way, problem]
+                return {c: m[c] / m["open3d"] for c in REGPIPE}
+
             for way in WAYS:
                 m = found["medians"][way, problem]
+                reference = ratios("separate + busy" if "busy" in way else "separate")  # under the same load
                 for contender in REGPIPE:
                     ratio = m[contender] / m["open3d"]
                     versus = ratio / reference[contender] - 1.0

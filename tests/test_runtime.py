@@ -103,3 +103,15 @@ def test_the_environment_record_has_the_runtime_values(monkeypatch):
     assert values["OMP_WAIT_POLICY"] == "PASSIVE" and values["OMP_NUM_THREADS"] == "3"
     assert values["GOMP_SPINCOUNT"] is None and "NUMBA_NUM_THREADS" in values and "numba_threading_layer" in values
     assert json.loads(json.dumps(data)) == data
+
+
+def test_the_report_shows_each_runs_parallel_runtimes():
+    from regpipe.bench.summary import run_rows
+
+    runtime = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None, "KMP_BLOCKTIME": "0", "numba_num_threads": 2,
+               "numba_threading_layer": "omp", "set_by_regpipe": ["OMP_WAIT_POLICY"]}
+    (row,) = run_rows([{"environment": {"runtime": runtime}}])
+    assert row["parallel runtimes"] == ["OMP_WAIT_POLICY=PASSIVE (set by regpipe)", "KMP_BLOCKTIME=0",
+                                        "numba: 2 threads, omp layer"]
+    (older,) = run_rows([{"environment": {}}])  # a run recorded before runtimes were: a dash
+    assert older["parallel runtimes"] == ["-"]

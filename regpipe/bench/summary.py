@@ -142,8 +142,8 @@ def _fmt(value, digits=3) -> str:
 # runs.jsonl: one row per invocation ------------------------------------------------
 RUN_COLUMNS = [
     "started (UTC)", "wall s", "outcome", "executor / workers x threads", "time limit s", "CPU", "cores", "Python",
-    " / ".join(CORE_LIBRARIES), "regpipe and plugins (wrapped libraries)", "warm-up s (workers + tasks)",
-    " / ".join(COUNTS),
+    " / ".join(CORE_LIBRARIES), "regpipe and plugins (wrapped libraries)", "parallel runtimes",
+    "warm-up s (workers + tasks)", " / ".join(COUNTS),
 ]
 
 
@@ -170,9 +170,24 @@ def _run_cells(run: dict) -> list[list[str]]:
         [_text(_at(env, "python"))],
         [" / ".join(_text(_at(libraries, name)) for name in CORE_LIBRARIES)],
         [f"regpipe {_text(_at(env, 'regpipe'))}", *_plugin_lines(_at(env, "plugins"))],
+        _runtime_lines(_at(env, "runtime")),
         [_warmup_text(_at(run, "warmup"))],
         [" / ".join(_text(_at(counts, name)) for name in COUNTS)],
     ]
+
+
+def _runtime_lines(runtime) -> list[str]:
+    """The parallel runtimes' settings a run had (regpipe.runtime.in_effect): the variables set, numba's threads."""
+    if not isinstance(runtime, dict):
+        return ["-"]
+    by_regpipe = _at(runtime, "set_by_regpipe")
+    by_regpipe = by_regpipe if isinstance(by_regpipe, list) else []
+    lines = [f"{name}={_text(value)}" + (" (set by regpipe)" if name in by_regpipe else "")
+             for name, value in runtime.items() if name.isupper() and value is not None]
+    threads, layer = _at(runtime, "numba_num_threads"), _at(runtime, "numba_threading_layer")
+    if threads is not None or layer is not None:
+        lines.append(f"numba: {_text(threads)} threads, {_text(layer)} layer")
+    return lines or ["-"]
 
 
 def _at(data, key: str):

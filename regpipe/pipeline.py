@@ -192,7 +192,9 @@ class Pipeline:
         if self._uses_index():
             index = _checked_build(self.index, sampled_target.points)
             t2 = time.perf_counter()
-        scale = DataScale.measure(sampled_source, sampled_target, index)
+        # with no index of the pipeline's, one k-d tree of the target serves the spacing and the score
+        searched = index if index is not None else KDTreeIndex().build(sampled_target.points)
+        scale = DataScale.measure(sampled_source, sampled_target, searched)
         coarse_stage, registrar = (None if self.coarse is None else scaled(self.coarse, scale)), scaled(self.registrar, scale)
         chosen = Chosen(scale, chosen_values(self.registrar, registrar), chosen_values(self.coarse, coarse_stage))
         t_scale = time.perf_counter()
@@ -205,7 +207,7 @@ class Pipeline:
         result = registrar.register(sampled_source, sampled_target, initial, _index_for(registrar, index))
         t3 = time.perf_counter()
         _check_result(registrar, result)
-        score = _score(result.transform, sampled_source, sampled_target, index, registrar, scale)
+        score = _score(result.transform, sampled_source, searched, registrar, scale)
         error = history_errors = coarse_error = None
         if ground_truth is not None:
             scale, centre = target.diagonal, source.points.mean(axis=0)
@@ -229,14 +231,12 @@ class Pipeline:
         )
 
 
-def _score(transform: RigidTransform, source: PointCloud, target: PointCloud, index, registrar: Registrar,
-           scale: DataScale) -> Score:
-    """The estimate's fitness and rmse within the registrar's finite bound, else the data's (see Score)."""
+def _score(transform: RigidTransform, source: PointCloud, index, registrar: Registrar, scale: DataScale) -> Score:
+    """The estimate's fitness and rmse within the registrar's finite bound, else the data's (see Score); ``index``
+    is built on the target."""
     own = getattr(registrar, "max_correspondence_distance", None)
     derived = not (isinstance(own, (int, float)) and not isinstance(own, bool) and 0 < own < float("inf"))
     bound = scale.length(BOUND_SPACINGS) if derived else float(own)
-    if index is None:
-        index = KDTreeIndex().build(target.points)
     distances, _ = nearest(index, transform.apply(source.points), bound)
     close = np.isfinite(distances)
     rmse = float(np.sqrt(np.mean(distances[close] ** 2))) if close.any() else 0.0

@@ -8,10 +8,10 @@ from numba.core.errors import TypingError
 from regpipe.builtins.registrars.gicp import _gicp_system
 from regpipe.builtins.registrars.icp import _pair_moments
 from regpipe.builtins.registrars.icp_plane import _plane_system
-from regpipe.kit.reduction import MIN_CHUNK, local_array, reduce_pairs
+from regpipe.kit.reduction import MIN_CHUNK, PARALLEL_PAIRS, local_array, reduce_pairs, sum_pairs
 from regpipe.kit.robust import KERNEL_IDS
 
-SIZES = [0, 7, 3 * MIN_CHUNK + 5, 40 * MIN_CHUNK + 3]  # empty, one chunk, a few, the most chunks
+SIZES = [0, 7, 3 * MIN_CHUNK + 5, 40 * MIN_CHUNK + 3, PARALLEL_PAIRS + 11]  # empty, one chunk, a few, the most, on threads
 
 
 def pairs(m: int, n: int = 300, seed: int = 0):
@@ -159,9 +159,13 @@ def within_radius(acc, source, i, target, j, radius):
     return True
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
+def near_pair_chunks(source, target, rows, radius, partial, counts, first, last):
+    reduce_pairs(within_radius, 2, source, target, rows, radius, partial, counts, first, last)
+
+
 def near_pair_sums(source, target, rows, radius):
-    return reduce_pairs(within_radius, 2, source, target, rows, radius)
+    return sum_pairs(near_pair_chunks, 2, len(rows), source, target, rows, radius)
 
 
 @pytest.mark.parametrize("m", SIZES)
@@ -193,3 +197,12 @@ def test_local_array_takes_a_dtype_and_a_constant_size():
 
     with pytest.raises(TypingError):
         sized_at_run_time(3)
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_sums_are_the_same_on_any_number_of_threads(workers):
+    source, target, rows, _ = pairs(3 * PARALLEL_PAIRS, seed=8)
+    alone = sum_pairs(near_pair_chunks, 2, len(rows), source, target, rows, 1.5, workers=1)
+    threaded = sum_pairs(near_pair_chunks, 2, len(rows), source, target, rows, 1.5, workers=workers)
+    np.testing.assert_array_equal(alone[0], threaded[0])  # bit for bit: the chunks are added in order
+    assert alone[1:] == threaded[1:]

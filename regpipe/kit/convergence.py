@@ -122,8 +122,16 @@ class TimeBudget:
 def rms_motion(rotation: np.ndarray, translation: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> float:
     """RMS of |R p + t - p| over points p with this mean and (biased) covariance: no N x 3 temporaries.
 
-    Independent of where the origin is, unlike the size of ``t`` itself.
+    Independent of where the origin is, unlike the size of ``t`` itself. Plain loops: no BLAS call to compile.
     """
-    a = rotation - np.eye(3)
-    squared = np.sum((a @ mean + translation) ** 2) + np.trace(a @ covariance @ a.T)
-    return np.sqrt(max(squared, 0.0))
+    squared = 0.0
+    for r in range(3):  # |(R - I) mean + t|^2 + trace((R - I) C (R - I)^T)
+        shifted = translation[r] - mean[r]
+        for c in range(3):
+            shifted += rotation[r, c] * mean[c]
+        squared += shifted * shifted
+        for c in range(3):
+            for d in range(3):
+                squared += ((rotation[r, c] - (1.0 if r == c else 0.0)) * covariance[c, d]
+                            * (rotation[r, d] - (1.0 if r == d else 0.0)))
+    return math.sqrt(max(squared, 0.0))

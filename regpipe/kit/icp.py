@@ -23,7 +23,7 @@ from typing import Any
 
 import attrs
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, PluginError
@@ -33,6 +33,7 @@ from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, Small
 from regpipe.kit.index_checks import index_name, nearest
 from regpipe.kit.scale import BOUND_SPACINGS, DataScale
 from regpipe.kit.validators import at_least_one, non_negative, positive, positive_or_infinite
+from regpipe.kit.threads import run_ranges
 from regpipe.protocols import BuiltIndex
 from regpipe.result import IterationRecord, RegistrationResult
 from regpipe.transform import RigidTransform
@@ -43,15 +44,22 @@ MIN_PAIRS = 3
 #: the bound halves (ICPLoop.next_bound).  Measured on real pairs (docs/registrars.md): halving only at
 #: convergence runs out of iterations; following the motion closely loses a far start's pairs.
 SETTLE_FRACTION = 0.05
+#: Points moved per thread at least (fewer: one thread; moving a point is a few nanoseconds).
+MOVE_GRAIN = 32_768
 
 
-@njit(parallel=True, cache=True)
-def move_points(points, rotation, translation, out):
-    """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries)."""
-    for i in prange(points.shape[0]):
+@njit(nogil=True, cache=True)
+def _move_rows(points, rotation, translation, out, first, last):
+    for i in range(first, last):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         for r in range(3):
             out[i, r] = rotation[r, 0] * x + rotation[r, 1] * y + rotation[r, 2] * z + translation[r]
+
+
+def move_points(points, rotation, translation, out):
+    """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries; large clouds on threads)."""
+    run_ranges(lambda first, last: _move_rows(points, rotation, translation, out, first, last), len(points),
+               grain=MOVE_GRAIN)
 
 
 @attrs.frozen

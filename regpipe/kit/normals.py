@@ -11,7 +11,9 @@ across it, so the normal alone fixes it (:func:`plane_covariances`).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from regpipe.kit.threads import run_ranges
 
 #: Fewest neighbours (the point itself included) that span a plane.
 MIN_NEIGHBOURS = 3
@@ -54,9 +56,9 @@ def _least_spread(a00, a01, a02, a11, a12, a22):
     return x / norm, y / norm, z / norm
 
 
-@njit(parallel=True, cache=True)
-def _pca(points, neighbours, normals, valid):
-    for i in prange(neighbours.shape[0]):
+@njit(nogil=True, cache=True)
+def _pca(points, neighbours, normals, valid, first, last):
+    for i in range(first, last):
         count = 0
         m0 = m1 = m2 = 0.0
         for j in range(neighbours.shape[1]):
@@ -103,7 +105,7 @@ def pca_normals(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray,
         raise ValueError(f"neighbours: rows must lie in [-1, {len(points)})")
     normals = np.empty((len(points), 3))
     valid = np.empty(len(points), dtype=np.bool_)
-    _pca(points, neighbours, normals, valid)
+    run_ranges(lambda first, last: _pca(points, neighbours, normals, valid, first, last), len(points), grain=4096)
     return normals, valid
 
 

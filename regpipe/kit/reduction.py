@@ -1,15 +1,15 @@
-"""The compiled pair reduction the ICP registrars share: walk the pairs, let a per-pair factor add to the sums.
+"""The pair reduction the ICP registrars share: walk the pairs, let a per-pair factor add to the sums.
 
 An ICP iteration pairs moved source point i with target row ``j = rows[i]``
 (-1: no pair) and then needs sums over the pairs: moments for a closed-form
 fit, normal equations for a Gauss-Newton step.  What differs between
 variants is one pair's contribution (the *factor*: point-to-point,
 point-to-plane, plane-to-plane); the walk is the same, and lives here once
-(:func:`reduce_pairs`).  It splits the pairs into chunks summed in parallel,
-checks every row (rows outside [-1, len(target)) are an index's broken
-answer: counted, never read), hands each pair to the factor, and adds the
-chunks' partial sums in order, so the totals do not depend on the thread
-count.
+(:func:`reduce_pairs`).  It splits the pairs into chunks, checks every row
+(rows outside [-1, len(target)) are an index's broken answer: counted,
+never read), hands each pair to the factor and keeps each chunk's partial
+sums; :func:`sum_pairs` runs the chunks on threads and adds the partial sums
+in chunk order, so the totals do not depend on the thread count.
 
 A factor is a numba function, ``@njit(inline="always")`` so that it is
 compiled into the walk's loop::
@@ -24,13 +24,20 @@ untouched.  A pair the factor rejects (no normal, weight 0) returns False
 and should add nothing.  A factor needing scratch space (a Jacobian) makes it
 with :func:`local_array`, which costs nothing per pair.
 
-The walk is inlined into its caller, so call it from your own compiled entry
-point, with the factor named there and ``width`` a constant::
+The walk is inlined into a compiled entry point of your own, with the factor
+named there and ``width`` a constant; it takes the partial sums, the counts
+and the range of chunks last, and releases the GIL, so :func:`sum_pairs` can
+run ranges of chunks on threads::
 
-    @njit(parallel=True, cache=True)
-    def my_sums(moved, target, rows, centre):
-        totals, kept, broken = reduce_pairs(my_factor, 7, moved, target, rows, centre)
-        return totals, kept, broken
+    @njit(nogil=True, cache=True)
+    def my_chunks(moved, target, rows, centre, partial, counts, first, last):
+        reduce_pairs(my_factor, 7, moved, target, rows, centre, partial, counts, first, last)
+
+    totals, kept, broken = sum_pairs(my_chunks, 7, len(rows), moved, target, rows, centre)
+
+Why threads, not ``parallel=True``: a serial kernel compiles in about half
+the time, and Python's threads sleep when idle, where an OpenMP pool spins
+on cores another library needs (regpipe.runtime).
 
 Why not pass the factor as an argument of one compiled, cached function:
 numba specialises on the factor's dispatcher type, but a dispatcher type in
@@ -51,17 +58,24 @@ point-to-point, the same machine code as hand-written scalar sums).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
-from numba import njit, prange, types
+from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-__all__ = ["MAX_CHUNKS", "MIN_CHUNK", "copy_range", "local_array", "reduce_pairs", "upper_to_symmetric"]
+from regpipe.kit.threads import run_ranges
+
+__all__ = ["MAX_CHUNKS", "MIN_CHUNK", "PARALLEL_PAIRS", "chunk_count", "local_array", "reduce_pairs", "sum_pairs",
+           "upper_to_symmetric"]
 
 #: Pairs per chunk at least, and chunks at most: a chunk's partial sums are one row of the partials.
 MIN_CHUNK = 256
 MAX_CHUNKS = 64
+#: Fewer pairs than this are summed on the calling thread: below it a thread's start costs more than it saves.
+PARALLEL_PAIRS = 16_384
 
 
 @intrinsic
@@ -93,25 +107,19 @@ def local_array(typingctx, size, dtype):
 
 
 @njit(inline="always")
-def reduce_pairs(factor, width, source, target, rows, data):
-    """Sum ``factor``'s terms over the pairs (source row i, target row rows[i]): (totals, kept, broken).
+def reduce_pairs(factor, width, source, target, rows, data, partial, counts, first, last):
+    """Chunks ``first..last-1`` of the pairs (source row i, target row rows[i]), of ``len(partial)`` chunks.
 
-    ``totals`` is a float64 array of ``width`` (a constant), the sums of what
-    the factor added; ``kept`` the number of pairs it returned True for;
-    ``broken`` the number of rows outside [-1, len(target)) (skipped; -1 is
-    "no pair").  Chunks of at least :data:`MIN_CHUNK` pairs, at most
-    :data:`MAX_CHUNKS` of them, run in parallel when the caller is compiled
-    with ``parallel=True``; their partial sums are added in chunk order.
-    Empty input gives zeros.
+    Chunk c's sums of what the factor added go to ``partial[c]`` (``width``,
+    a constant, entries), the number of pairs it returned True for to
+    ``counts[c, 0]`` and the number of rows outside [-1, len(target)) to
+    ``counts[c, 1]`` (skipped; -1 is "no pair").  Chunks split the pairs
+    evenly; an empty chunk sums to zeros.
     """
     m = rows.shape[0]
     n = target.shape[0]
-    chunks = max(1, min(m // MIN_CHUNK, MAX_CHUNKS))
-    # Plain loops and np.empty, not np.zeros / .sum(): under parallel=True each of those becomes a parallel
-    # region of its own, compiled apart (seconds of cold compile) and started per call, for a few numbers.
-    partial = np.empty((chunks, width))
-    counts = np.empty((chunks, 2), np.int64)
-    for c in prange(chunks):
+    chunks = partial.shape[0]
+    for c in range(first, last):
         acc = local_array(width, np.float64)
         for t in range(width):
             acc[t] = 0.0
@@ -129,34 +137,35 @@ def reduce_pairs(factor, width, source, target, rows, data):
             partial[c, t] = acc[t]
         counts[c, 0] = count
         counts[c, 1] = bad
-    totals = np.empty(width)
-    for t in range(width):
-        totals[t] = 0.0
-    kept = 0
-    broken = 0
-    for c in range(chunks):  # in chunk order, from zero: as partial.sum(axis=0) adds them
-        for t in range(width):
-            totals[t] += partial[c, t]
-        kept += counts[c, 0]
-        broken += counts[c, 1]
-    return totals, kept, broken
 
 
-@njit(inline="always")
-def upper_to_symmetric(values, size):
+def chunk_count(pairs: int) -> int:
+    """Chunks for ``pairs`` pairs: at least :data:`MIN_CHUNK` pairs each, at most :data:`MAX_CHUNKS` of them."""
+    return max(1, min(pairs // MIN_CHUNK, MAX_CHUNKS))
+
+
+def sum_pairs(kernel: Callable, width: int, pairs: int, *args, workers: int = -1) -> tuple[np.ndarray, int, int]:
+    """``kernel(*args, partial, counts, first, last)`` over the chunks of ``pairs`` pairs: (totals, kept, broken).
+
+    ``kernel`` is a compiled entry point calling :func:`reduce_pairs` (and releasing the GIL, ``nogil=True``);
+    from :data:`PARALLEL_PAIRS` pairs on, ranges of chunks run on up to ``workers`` threads (-1: all cores).
+    The partial sums are added in chunk order, so the totals are the same on any number of threads.
+    """
+    chunks = chunk_count(pairs)
+    partial = np.empty((chunks, width))
+    counts = np.empty((chunks, 2), np.int64)
+    if pairs < PARALLEL_PAIRS:
+        kernel(*args, partial, counts, 0, chunks)
+    else:
+        run_ranges(lambda first, last: kernel(*args, partial, counts, first, last), chunks, workers=workers, grain=1)
+    totals = partial[0].copy()
+    for row in partial[1:]:
+        totals += row
+    return totals, int(counts[:, 0].sum()), int(counts[:, 1].sum())
+
+
+def upper_to_symmetric(values: np.ndarray, size: int) -> np.ndarray:
     """A size x size matrix from the row-major flat ``values`` whose upper triangle (diagonal included) holds the
     sums: the lower triangle is copied from it (what a factor summing only ``b >= a`` leaves)."""
-    matrix = np.empty((size, size))
-    for r in range(size):
-        for c in range(size):
-            matrix[r, c] = values[r * size + c] if c >= r else values[c * size + r]
-    return matrix
-
-
-@njit(inline="always")
-def copy_range(values, start, stop):
-    """values[start:stop] as a new array (a plain loop: no parallel region under parallel=True)."""
-    out = np.empty(stop - start)
-    for t in range(stop - start):
-        out[t] = values[start + t]
-    return out
+    upper = np.triu(np.reshape(values[:size * size], (size, size)))
+    return upper + np.triu(upper, 1).T

@@ -25,7 +25,7 @@ from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import Matches, Pairing, index_name, nearest
 from regpipe.kit.kdtree import KDTreeIndex
-from regpipe.kit.reduction import copy_range, local_array, reduce_pairs, upper_to_symmetric
+from regpipe.kit.reduction import local_array, reduce_pairs, sum_pairs, upper_to_symmetric
 from regpipe.kit.robust import kernel_weight
 from regpipe.kit.surface import Normals, PlaneMatches, SurfaceICP, target_normals
 from regpipe.kit.validators import open_unit_interval
@@ -112,7 +112,14 @@ def plane_to_plane(acc, moved, i, target, j, data):
     return True
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
+def _gicp_chunks(moved, target, source_normals, source_valid, target_normals, target_valid, rows, rotation, centre,
+                 epsilon, kernel, scale, partial, counts, first, last):
+    reduce_pairs(plane_to_plane, 79, moved, target, rows,
+                 (source_normals, source_valid, target_normals, target_valid, rotation, centre, epsilon, kernel, scale),
+                 partial, counts, first, last)
+
+
 def _gicp_system(moved, target, source_normals, source_valid, target_normals, target_valid, rows, rotation,
                  centre, epsilon, kernel, scale):
     """One pass over the pairs: the 6 x 6 normal equations of the plane-to-plane cost, count, squared distances.
@@ -122,10 +129,9 @@ def _gicp_system(moved, target, source_normals, source_valid, target_normals, ta
     rows outside [-1, len(target))), both matrices mirrored from their upper
     triangles.
     """
-    total, kept, broken = reduce_pairs(
-        plane_to_plane, 79, moved, target, rows,
-        (source_normals, source_valid, target_normals, target_valid, rotation, centre, epsilon, kernel, scale))
-    return (upper_to_symmetric(total, 6), copy_range(total, 36, 42), kept, total[42],
+    total, kept, broken = sum_pairs(_gicp_chunks, 79, len(rows), moved, target, source_normals, source_valid,
+                                    target_normals, target_valid, rows, rotation, centre, epsilon, kernel, scale)
+    return (upper_to_symmetric(total, 6), total[36:42].copy(), kept, float(total[42]),
             upper_to_symmetric(total[43:], 6), broken)
 
 

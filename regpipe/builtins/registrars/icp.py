@@ -16,7 +16,7 @@ from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import ICPLoop, Matches, Pairing, fit_from_moments, index_name, nearest
-from regpipe.kit.reduction import reduce_pairs
+from regpipe.kit.reduction import reduce_pairs, sum_pairs
 
 
 @njit(inline="always")
@@ -51,14 +51,18 @@ def point_to_point(acc, moved, i, target, j, centre):
     return True
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
+def _moment_chunks(moved, target, indices, centre, partial, counts, first, last):
+    reduce_pairs(point_to_point, 16, moved, target, indices, centre, partial, counts, first, last)
+
+
 def _pair_moments(moved, target, indices, centre):
     """One pass over the pairs (row >= 0): everything the fit and the rmse need.
 
     Returns the 16 sums of :func:`point_to_point`, the pair count and how many
     rows lie outside [-1, len(target)), an index's broken answer.
     """
-    return reduce_pairs(point_to_point, 16, moved, target, indices, centre)
+    return sum_pairs(_moment_chunks, 16, len(indices), moved, target, indices, centre)
 
 
 @attrs.frozen

@@ -23,7 +23,7 @@ from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import Matches, Pairing, index_name, nearest
-from regpipe.kit.reduction import copy_range, local_array, reduce_pairs, upper_to_symmetric
+from regpipe.kit.reduction import local_array, reduce_pairs, sum_pairs, upper_to_symmetric
 from regpipe.kit.robust import kernel_weight
 from regpipe.kit.surface import Normals, PlaneMatches, SurfaceICP, target_normals
 from regpipe.protocols import BuiltIndex
@@ -63,7 +63,12 @@ def point_to_plane(acc, moved, i, target, j, data):
     return True
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
+def _plane_chunks(moved, target, normals, valid, rows, centre, kernel, scale, partial, counts, first, last):
+    reduce_pairs(point_to_plane, 43, moved, target, rows, (normals, valid, centre, kernel, scale), partial, counts,
+                 first, last)
+
+
 def _plane_system(moved, target, normals, valid, rows, centre, kernel, scale):
     """One pass over the pairs: the weighted 6 x 6 normal equations, pair count and squared point distances.
 
@@ -71,9 +76,9 @@ def _plane_system(moved, target, normals, valid, rows, centre, kernel, scale):
     distances of the kept pairs, rows outside [-1, len(target))): the sums
     of :func:`point_to_plane`, the matrix mirrored from its upper triangle.
     """
-    total, kept, broken = reduce_pairs(point_to_plane, 43, moved, target, rows,
-                                       (normals, valid, centre, kernel, scale))
-    return upper_to_symmetric(total, 6), copy_range(total, 36, 42), kept, total[42], broken
+    total, kept, broken = sum_pairs(_plane_chunks, 43, len(rows), moved, target, normals, valid, rows, centre,
+                                    kernel, scale)
+    return upper_to_symmetric(total, 6), total[36:42].copy(), kept, float(total[42]), broken
 
 
 @attrs.frozen(kw_only=True)

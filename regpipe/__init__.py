@@ -11,18 +11,38 @@ from regpipe import runtime
 
 runtime.configure()  # numba's pool (started at its first parallel run) and later OpenMP runtimes wait passively
 
-from regpipe import datasets, kit  # noqa: E402
-from regpipe.cloud import PointCloud
-from regpipe.component import Component, Param
-from regpipe.errors import DatasetError, InputError, PluginError, RegpipeError, SpecError
-from regpipe.hookspecs import hookimpl
-from regpipe.io import read_cloud, write_cloud, write_las, write_pcd, write_ply
-from regpipe.pipeline import Pipeline, RunReport, Timings
-from regpipe.protocols import BuiltIndex, NeighborIndex, Registrar, Sampler
-from regpipe.registry import Registry, default_registry
-from regpipe.result import IterationRecord, RegistrationResult
-from regpipe.spec import ComponentSpec, parse_spec
-from regpipe.transform import RigidTransform
+# Everything else is imported when first used (PEP 562): `import regpipe` and `regpipe --help` stay fast, and a
+# command pays only for the modules it needs.
+_LAZY = {
+    "datasets": "regpipe.datasets", "kit": "regpipe.kit",
+    "PointCloud": "regpipe.cloud", "Component": "regpipe.component", "Param": "regpipe.component",
+    "DatasetError": "regpipe.errors", "InputError": "regpipe.errors", "PluginError": "regpipe.errors",
+    "RegpipeError": "regpipe.errors", "SpecError": "regpipe.errors", "hookimpl": "regpipe.hookspecs",
+    "read_cloud": "regpipe.io", "write_cloud": "regpipe.io", "write_las": "regpipe.io", "write_pcd": "regpipe.io",
+    "write_ply": "regpipe.io", "Pipeline": "regpipe.pipeline", "RunReport": "regpipe.pipeline",
+    "Timings": "regpipe.pipeline", "BuiltIndex": "regpipe.protocols", "NeighborIndex": "regpipe.protocols",
+    "Registrar": "regpipe.protocols", "Sampler": "regpipe.protocols", "Registry": "regpipe.registry",
+    "default_registry": "regpipe.registry", "IterationRecord": "regpipe.result",
+    "RegistrationResult": "regpipe.result", "ComponentSpec": "regpipe.spec", "parse_spec": "regpipe.spec",
+    "RigidTransform": "regpipe.transform",
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'regpipe' has no attribute {name!r}")
+    import importlib
+
+    loaded = importlib.import_module(module)
+    value = loaded if module == f"regpipe.{name}" else getattr(loaded, name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
 
 try:
     __version__ = _version("regpipe")
@@ -32,6 +52,8 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 def create(kind: str, spec):
     """Build a component of ``kind`` ('sampler', 'index', 'registrar') from its spec."""
+    from regpipe.registry import default_registry
+
     return default_registry().create(kind, spec)
 
 

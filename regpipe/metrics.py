@@ -18,7 +18,6 @@ import math
 
 import attrs
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from regpipe.cloud import MAX_COORDINATE
 from regpipe.errors import InputError
@@ -39,6 +38,8 @@ def rotation_error_deg(estimate: RigidTransform, truth: RigidTransform) -> float
     registrar has to turn.  The product is not re-checked as a rotation: two blocks each orthonormal to 1e-6
     (published poses are kept so) multiply to one that may be off by a little more.
     """
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial takes a third of a second to import
+
     return float(Rotation.from_matrix(estimate.rotation @ truth.rotation.T).magnitude() * 180.0 / np.pi)
 
 

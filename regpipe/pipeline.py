@@ -9,6 +9,7 @@ import attrs
 import numpy as np
 
 from regpipe.cloud import PointCloud
+from regpipe.defaults import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER
 from regpipe.errors import InputError, PluginError, one_line
 from regpipe.metrics import PoseError, pose_error
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
@@ -24,7 +25,6 @@ from regpipe.kit.warmup import warm_up
 #: What a pipeline is made of when a part is not named: the fastest exact index (docs/indexes.md) and
 #: point-to-plane ICP, which with lengths from the data registers the real pairs of docs/registrars.md where
 #: point-to-point lags (sparse or partial scans).
-DEFAULT_SAMPLER, DEFAULT_INDEX, DEFAULT_REGISTRAR = "identity", "warm-kdtree", "icp-plane"
 
 
 def _non_negative_seconds(instance, attribute, value) -> None:

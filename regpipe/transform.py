@@ -14,9 +14,15 @@ from pathlib import Path
 
 import attrs
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from regpipe.errors import InputError, one_line
+
+
+def _rotation():
+    """scipy's Rotation, imported when first needed: scipy.spatial takes a third of a second to import."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 #: Largest deviation from orthonormality accepted in a rotation block.
 ORTHONORMAL_TOL = 1e-6
@@ -94,7 +100,7 @@ class RigidTransform:
 
     @classmethod
     def from_rotvec(cls, rotvec, translation=(0.0, 0.0, 0.0), *, degrees: bool = False) -> RigidTransform:
-        rotation = Rotation.from_rotvec(_real_array(rotvec, "rotation vector", (3,)), degrees=degrees)
+        rotation = _rotation().from_rotvec(_real_array(rotvec, "rotation vector", (3,)), degrees=degrees)
         return cls.from_rotation_translation(rotation.as_matrix(), translation)
 
     @classmethod
@@ -102,7 +108,7 @@ class RigidTransform:
         quaternion = _real_array(quaternion_xyzw, "quaternion", (4,))
         if not np.linalg.norm(quaternion) > 0:
             raise InputError("quaternion: expected 4 finite numbers, not all zero, got [0, 0, 0, 0]")
-        return cls.from_rotation_translation(Rotation.from_quat(quaternion).as_matrix(), translation)
+        return cls.from_rotation_translation(_rotation().from_quat(quaternion).as_matrix(), translation)
 
     @classmethod
     def load(cls, path: str | Path) -> RigidTransform:
@@ -160,16 +166,16 @@ class RigidTransform:
         return self.matrix[:3, 3]
 
     def as_rotvec(self, *, degrees: bool = False) -> np.ndarray:
-        return Rotation.from_matrix(self.rotation).as_rotvec(degrees=degrees)
+        return _rotation().from_matrix(self.rotation).as_rotvec(degrees=degrees)
 
     def as_quaternion(self) -> np.ndarray:
         """Unit quaternion (x, y, z, w)."""
-        return Rotation.from_matrix(self.rotation).as_quat()
+        return _rotation().from_matrix(self.rotation).as_quat()
 
     @property
     def angle_deg(self) -> float:
         """Rotation angle in degrees, in [0, 180]."""
-        return float(Rotation.from_matrix(self.rotation).magnitude() * 180.0 / np.pi)
+        return float(_rotation().from_matrix(self.rotation).magnitude() * 180.0 / np.pi)
 
     # algebra ----------------------------------------------------------------
     def __matmul__(self, other: RigidTransform) -> RigidTransform:

@@ -17,19 +17,24 @@ import sys
 import threading
 
 from regpipe import runtime
-from regpipe.cli.bench import cmd_bench, cmd_report
-from regpipe.cli.listing import cmd_datasets, cmd_plugins
 from regpipe.cli.parser import UsageError, build_parser
-from regpipe.cli.run import cmd_run
-from regpipe.cli.sample import cmd_sample
 from regpipe.errors import RegpipeError, one_line
 
 __all__ = ["COMMANDS", "Terminated", "UsageError", "main"]
 
+#: Each command's module and function, imported when the command runs: `regpipe --help` imports none of them.
 COMMANDS = {
-    "plugins": cmd_plugins, "datasets": cmd_datasets, "sample": cmd_sample, "run": cmd_run,
-    "bench": cmd_bench, "report": cmd_report,
+    "plugins": ("listing", "cmd_plugins"), "datasets": ("listing", "cmd_datasets"), "sample": ("sample", "cmd_sample"),
+    "run": ("run", "cmd_run"), "bench": ("bench", "cmd_bench"), "report": ("bench", "cmd_report"),
 }
+
+
+def command(name: str):
+    """The function that runs command ``name``."""
+    import importlib
+
+    module, function = COMMANDS[name]
+    return getattr(importlib.import_module(f"regpipe.cli.{module}"), function)
 
 
 class Terminated(KeyboardInterrupt):
@@ -56,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str], debug: bool) -> int:
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        return command(args.command)(args)
     except RegpipeError as exc:
         if debug:
             raise

@@ -12,7 +12,7 @@ from pathlib import Path
 from regpipe.errors import RegpipeError
 from regpipe.kit.validators import is_finite_positive
 from regpipe.metrics import SUCCESS_ROTATION_DEG, SUCCESS_TRANSLATION_REL
-from regpipe.pipeline import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER
+from regpipe.defaults import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER
 
 
 class UsageError(RegpipeError):

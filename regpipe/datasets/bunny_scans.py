@@ -12,8 +12,6 @@ import itertools
 from importlib import resources
 from pathlib import Path
 
-from scipy.spatial.transform import Rotation
-
 from regpipe.errors import DatasetError
 from regpipe.io import read_cloud
 from regpipe.metrics import overlap
@@ -47,6 +45,8 @@ def parse_conf(text: str) -> dict[str, RigidTransform]:
         if len(fields) != 9:
             raise DatasetError(f"bun.conf line {number}: expected 'bmesh FILE tx ty tz qx qy qz qw'")
         translation = [float(v) for v in fields[2:5]]
+        from scipy.spatial.transform import Rotation  # here: a third of a second to import
+
         rotation = Rotation.from_quat([float(v) for v in fields[5:9]]).inv()
         poses[Path(fields[1]).stem] = RigidTransform.from_rotation_translation(rotation.as_matrix(), translation)
     return poses

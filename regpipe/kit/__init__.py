@@ -30,44 +30,31 @@ surface-ICP base: normals, plane matches, Gauss-Newton step), regpipe.kit.warmup
 on); conformance checks for a plugin's tests are in regpipe.testing.
 """
 
-from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform, fit_from_moments
-from regpipe.kit.convergence import (
-    CONVERGED_REASONS,
-    Cycle,
-    MaxIterations,
-    RelativeChange,
-    SmallMotion,
-    State,
-    StopReason,
-    TimeBudget,
-    rms_motion,
-)
-from regpipe.kit.icp import MIN_PAIRS, ICPLoop, Matches, Pairing, check_rows, move_points
-from regpipe.kit.index_checks import (
-    check_hint,
-    check_k,
-    check_max_distance,
-    check_points,
-    check_target,
-    checked_answer,
-    index_name,
-    mark_misses,
-    nearest,
-    takes_hint,
-)
-from regpipe.kit.validators import (
-    MAX_SAMPLE_POINTS,
-    MAX_THREADS,
-    at_least_one,
-    fraction_below_one,
-    non_negative,
-    open_unit_interval,
-    point_count,
-    positive,
-    positive_or_infinite,
-    seed_value,
-    thread_count,
-)
+# The names are imported from their modules when first used (PEP 562): a command that needs only the validators
+# (the command line's parser) does not load numba or scipy.
+_LAZY = {
+    **dict.fromkeys(('DegenerateCorrespondences', 'best_fit_transform', 'fit_from_moments'), 'regpipe.kit.alignment'),
+    **dict.fromkeys(('CONVERGED_REASONS', 'Cycle', 'MaxIterations', 'RelativeChange', 'SmallMotion', 'State', 'StopReason', 'TimeBudget', 'rms_motion'), 'regpipe.kit.convergence'),
+    **dict.fromkeys(('ICPLoop', 'MIN_PAIRS', 'Matches', 'Pairing', 'check_rows', 'move_points'), 'regpipe.kit.icp'),
+    **dict.fromkeys(('check_hint', 'check_k', 'check_max_distance', 'check_points', 'check_target', 'checked_answer', 'index_name', 'mark_misses', 'nearest', 'takes_hint'), 'regpipe.kit.index_checks'),
+    **dict.fromkeys(('MAX_SAMPLE_POINTS', 'MAX_THREADS', 'at_least_one', 'fraction_below_one', 'non_negative', 'open_unit_interval', 'point_count', 'positive', 'positive_or_infinite', 'seed_value', 'thread_count'), 'regpipe.kit.validators'),
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'regpipe.kit' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "CONVERGED_REASONS", "Cycle", "DegenerateCorrespondences", "ICPLoop", "MAX_SAMPLE_POINTS", "MAX_THREADS",

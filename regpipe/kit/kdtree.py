@@ -7,14 +7,19 @@ built-in ``kdtree`` (regpipe/builtins/indexes/kdtree.py).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import attrs
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.kit.validators import at_least_one, thread_count
 
 __all__ = ["KDTreeIndex", "BuiltKDTree"]
+
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 
 @attrs.frozen
@@ -27,6 +32,8 @@ class KDTreeIndex:
     def build(self, points: np.ndarray) -> BuiltKDTree:
         points = check_target(points, "kdtree build")
         # balanced_tree=False builds by sliding midpoint: several times faster, same answers.
+        from scipy.spatial import cKDTree  # here, not at import: scipy.spatial takes 0.3-0.5 s to import
+
         tree = cKDTree(points, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False)
         return BuiltKDTree(self, len(points), tree)
 

@@ -15,12 +15,8 @@ import math
 
 import attrs
 import numpy as np
-from kiss_icp.mapping import VoxelHashMap
-from kiss_icp.registration import Registration
-from kiss_icp.voxelization import voxel_down_sample
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
 from regpipe.kit import MAX_THREADS, at_least_one, positive
-from scipy.spatial import cKDTree
 
 NOTES = (
     "KISS-ICP returns only the pose: the iteration count, whether it met convergence_criterion or ran "
@@ -98,6 +94,12 @@ class KissICP:
         for name, value in (("max_correspondence_distance", distance), ("kernel", kernel)):
             if not math.isfinite(value * value):  # KISS-ICP squares them; an inf makes NaN poses and an abort
                 raise InputError(f"kiss-icp: {name} {value:.3g} is too large (its square overflows)")
+
+        # imported here, not when the plugin is listed: kiss_icp's configuration loads pydantic (0.2 s)
+        from kiss_icp.mapping import VoxelHashMap
+        from kiss_icp.registration import Registration
+        from kiss_icp.voxelization import voxel_down_sample
+        from scipy.spatial import cKDTree
 
         # kiss_icp's bindings refuse read-only arrays, and regpipe's are read-only.
         voxel_map = VoxelHashMap(

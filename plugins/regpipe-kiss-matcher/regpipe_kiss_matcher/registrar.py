@@ -22,7 +22,6 @@ import kiss_matcher
 import numpy as np
 from regpipe import InputError, PointCloud, RegistrationResult, RigidTransform
 from regpipe.kit import at_least_one, open_unit_interval, positive
-from scipy.spatial import cKDTree
 
 NOTES = (
     "KISS-Matcher returns only the pose and its counts: its stages run once, so there is no iteration count or "
@@ -141,6 +140,8 @@ class KissMatcher:
         rotation = _nearest_rotation(rotation)
         # in voxel units: (y - c) / v = R (x - c) / v + t'  =>  y = R x + v t' + c - R c
         transform = RigidTransform.from_rotation_translation(rotation, voxel * translation + centre - rotation @ centre)
+        from scipy.spatial import cKDTree  # here, not at import: scipy.spatial takes 0.3-0.5 s to import
+
         distances, _ = cKDTree(target.points).query(transform.apply(source.points), distance_upper_bound=distance)
         inliers = distances[np.isfinite(distances)]
         return RegistrationResult(
@@ -156,6 +157,8 @@ def _feature_points(points: np.ndarray, radius: float) -> int:
     voxels = np.unique(np.floor(points), axis=0)
     if len(voxels) < 4:
         return 0
+    from scipy.spatial import cKDTree  # here, not at import: scipy.spatial takes 0.3-0.5 s to import
+
     tree = cKDTree(voxels + 0.5)
     neighbours = tree.query_ball_point(voxels + 0.5, r=max(radius - 3**0.5, 0.0), return_length=True)  # self included
     return int(np.count_nonzero(neighbours >= 4))

@@ -6,7 +6,6 @@ from typing import Literal
 
 import attrs
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regpipe.builtins.samplers.basic import VoxelSampler
 from regpipe.cloud import PointCloud
@@ -55,6 +54,8 @@ def match_features(source: np.ndarray, target: np.ndarray, mutual: bool, ratio: 
         return np.zeros((0, 2), dtype=np.int64)
     k = 2 if ratio is not None and len(target) >= 2 else 1
     # 33-dimensional descriptors: a scipy tree of their own, not a 3-D neighbour index
+    from scipy.spatial import cKDTree  # here, not at import: scipy.spatial takes 0.3-0.5 s to import
+
     distances, nearest = cKDTree(target).query(source, k=k, workers=-1)
     if k == 2:
         keep = distances[:, 0] < ratio * distances[:, 1]

@@ -31,7 +31,6 @@ import math
 import attrs
 import numpy as np
 from numba import njit, prange
-from scipy.spatial import Delaunay, QhullError
 
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target, mark_misses
 from regpipe.kit.knn import offer
@@ -297,6 +296,8 @@ def triangulate(points: np.ndarray, flat_tolerance: float) -> _Triangulation:
             neighbours[fill[a]] = b
             fill[a] += 1
     else:
+        from scipy.spatial import Delaunay, QhullError  # here, not at import: scipy.spatial takes 0.3-0.5 s
+
         try:
             delaunay = Delaunay(coords)
         except QhullError as exc:

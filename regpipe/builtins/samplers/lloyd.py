@@ -25,7 +25,6 @@ from typing import Literal
 import attrs
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regpipe.kit.validators import (
     MAX_SAMPLE_POINTS, at_least_one, non_negative, point_count, positive, seed_value,
@@ -43,6 +42,13 @@ REBUILD_UNSURE = 0.02  # rebuild the graph once more than this fraction of the s
 REBUILD_DRIFT = 0.5  # ... or once a site has drifted this fraction of the median graph radius
 SERIAL_BELOW = 200_000  # density samples under which one thread beats waking others for every pass
 PROJECTIONS = {"none": 0, "plane": 1, "snap": 2}
+
+
+def _kdtree(points: np.ndarray):
+    """scipy's cKDTree on ``points``, imported when first built (scipy.spatial takes 0.3-0.5 s to import)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
 @attrs.frozen
@@ -283,7 +289,7 @@ def _point_density(cloud: PointCloud, count: int, wanted: int, options: LloydSam
     size = len(points)
     k = min(options.neighbors, size - 1)
     if k > 0:
-        tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+        tree = _kdtree(points)
         distances, neighbours = tree.query(points, k=k + 1, workers=-1)
         centres, values, frames = kernels.neighbourhood_frames(points, neighbours)
         reach = distances[:, -1]
@@ -479,13 +485,13 @@ class _Iteration:
         return float(self.density.weights @ self.distance2)
 
     def _search(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tree = cKDTree(self.sites, balanced_tree=False, compact_nodes=False)
+        tree = _kdtree(self.sites)
         distances, rows = tree.query(points, k=1, workers=-1)
         return distances**2, rows.astype(np.int64)
 
     def _build_graph(self) -> None:
         width = min(GRAPH_NEIGHBOURS, self.count)
-        tree = cKDTree(self.sites, balanced_tree=False, compact_nodes=False)
+        tree = _kdtree(self.sites)
         distances, rows = tree.query(self.sites, k=width, workers=-1)
         self.neighbours = np.ascontiguousarray(rows.reshape(self.count, width), dtype=np.int64)
         if width == self.count:  # the lists hold every site: nothing lies outside them
@@ -542,7 +548,7 @@ class _Iteration:
 
     def snap_to_inputs(self) -> None:
         inputs = self.density.inputs
-        nearest = cKDTree(inputs, balanced_tree=False, compact_nodes=False).query(self.sites, k=1, workers=-1)[1]
+        nearest = _kdtree(inputs).query(self.sites, k=1, workers=-1)[1]
         self.move_to(inputs[nearest])
 
     def output(self) -> PointCloud:
@@ -554,7 +560,7 @@ class _Iteration:
         closest = kernels.closest_in_cell(self.samples, self.site_of, self.sites)
         lonely = np.flatnonzero(closest < 0)
         if len(lonely):
-            tree = cKDTree(self.samples, balanced_tree=False, compact_nodes=False)
+            tree = _kdtree(self.samples)
             closest[lonely] = tree.query(self.sites[lonely], k=1, workers=-1)[1]
         if density.input_normals is not None:
             return PointCloud(self.sites, normals=density.input_normals[density.origin[closest]])

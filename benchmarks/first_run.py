@@ -1,0 +1,95 @@
+"""A new user's first run: compile (warm-up) seconds of each built-in component, and the first `regpipe run`.
+
+    python benchmarks/first_run.py [--components NAME,...] [--repeats 1]
+
+Each measurement is a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new empty folder), as on a
+machine that has never run regpipe: the warm-up of one component (what the pipeline runs before timing it, see
+regpipe.kit.warmup), then the wall time of the README's first command (the default pipeline on two Bunny scans)
+and of ``import regpipe``, ``regpipe --help`` and ``regpipe plugins``. Also the same warm-ups with the cache
+filled (a second run), to show what loading the cache costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+# (kind, spec): every built-in component whose first call compiles or loads kernels
+COMPONENTS = [
+    ("index", "warm-kdtree"), ("index", "kdtree"), ("index", "brute"), ("index", "delaunay"),
+    ("sampler", "random(n=1000)"), ("sampler", "voxel(size=0.01)"), ("sampler", "lloyd(n=1000)"),
+    ("registrar", "icp"), ("registrar", "icp-plane"), ("registrar", "gicp"),
+    ("registrar", "fpfh-ransac"), ("registrar", "fpfh-gnc"),
+]
+
+WARM = """
+import json, sys, time
+start = time.perf_counter()
+import regpipe
+from regpipe.kit.warmup import warm_up, watch
+kind, spec = sys.argv[1], sys.argv[2]
+registry = regpipe.default_registry()
+component = registry.create(kind, spec)
+with watch() as watched:
+    seconds = warm_up(component)
+print(json.dumps({"warm_up_s": seconds, "compiled": watched.compiled, "process_s": time.perf_counter() - start}))
+"""
+
+FIRST_RUN = ["run", "dataset:stanford-bunny-scans/bun045", "dataset:stanford-bunny-scans/bun000"]
+
+
+def timed(command: list[str], env: dict) -> float:
+    start = time.perf_counter()
+    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def warm_up(kind: str, spec: str, cache: str) -> dict:
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    done = subprocess.run([sys.executable, "-c", WARM, kind, spec], env=env, check=True, capture_output=True,
+                          text=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--components", help="comma-separated specs to measure (default: all built-ins)")
+    parser.add_argument("--repeats", type=int, default=1, help="cold measurements of each (medians are shown)")
+    args = parser.parse_args()
+    chosen = COMPONENTS if not args.components else [
+        (kind, spec) for kind, spec in COMPONENTS if spec.split("(")[0] in args.components.split(",")]
+    regpipe_cli = [sys.executable, "-m", "regpipe"]
+    print("| what | cold (empty cache) s | warm (cache filled) s | kernels compiled |")
+    print("|---|---|---|---|")
+    for kind, spec in chosen:
+        cold, warm, compiled = [], [], 0
+        for _ in range(args.repeats):
+            with tempfile.TemporaryDirectory() as cache:
+                first = warm_up(kind, spec, cache)
+                second = warm_up(kind, spec, cache)
+            cold.append(first["warm_up_s"])
+            warm.append(second["warm_up_s"])
+            compiled = first["compiled"]
+        print(f"| {kind} `{spec}` warm-up | {sorted(cold)[len(cold) // 2]:.2f} | {sorted(warm)[len(warm) // 2]:.2f} "
+              f"| {compiled} |", flush=True)
+    for label, command in (("`regpipe " + " ".join(FIRST_RUN) + "`", regpipe_cli + FIRST_RUN),
+                           ("`import regpipe`", [sys.executable, "-c", "import regpipe"]),
+                           ("`regpipe --help`", regpipe_cli + ["--help"]),
+                           ("`regpipe plugins`", regpipe_cli + ["plugins"])):
+        cold, warm = [], []
+        for _ in range(args.repeats):
+            with tempfile.TemporaryDirectory() as cache:
+                env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+                cold.append(timed(command, env))
+                warm.append(timed(command, env))
+        print(f"| {label}, wall | {sorted(cold)[len(cold) // 2]:.2f} | {sorted(warm)[len(warm) // 2]:.2f} | |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

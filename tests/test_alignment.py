@@ -65,3 +65,44 @@ def test_any_rigid_motion_is_recovered(rotvec, translation, seed):
     r, t = best_fit_transform(source, source @ rotation.T + translation)
     np.testing.assert_allclose(r, rotation, atol=1e-9)
     np.testing.assert_allclose(t, translation, atol=1e-8)
+
+
+def _matrices():
+    rng = np.random.default_rng(11)
+    for trial in range(600):
+        a = rng.normal(size=(3, 3))
+        kind = trial % 6
+        if kind == 1:  # rank 2: coplanar pairs
+            a[:, 2] = 0.3 * a[:, 0] + 2.0 * a[:, 1]
+        elif kind == 2:  # rank 1: collinear pairs
+            a = np.outer(rng.normal(size=3), rng.normal(size=3))
+        elif kind == 3:  # tiny entries (squares underflow unless scaled)
+            a *= 1e-200
+        elif kind == 4:  # huge entries
+            a *= 1e150
+        elif kind == 5:  # already diagonal, with ties
+            a = np.diag([2.0, 2.0, rng.normal()])
+        yield a
+
+
+def test_svd3_agrees_with_lapack_and_reconstructs_the_matrix():
+    from regpipe.kit.alignment import svd3
+
+    for a in _matrices():
+        u, s, vt = svd3(a)
+        reference = np.linalg.svd(a, compute_uv=False)
+        size = reference[0]
+        np.testing.assert_allclose(s, reference, rtol=0, atol=1e-13 * size)
+        assert np.all(np.diff(s) <= 0)
+        np.testing.assert_allclose(u @ np.diag(s) @ vt, a, rtol=0, atol=1e-13 * size)
+        np.testing.assert_allclose(u.T @ u, np.eye(3), atol=1e-13)
+        np.testing.assert_allclose(vt @ vt.T, np.eye(3), atol=1e-13)
+
+
+def test_svd3_of_zero_is_zero_singular_values_and_orthonormal_factors():
+    from regpipe.kit.alignment import svd3
+
+    u, s, vt = svd3(np.zeros((3, 3)))
+    assert s.tolist() == [0.0, 0.0, 0.0]
+    np.testing.assert_array_equal(u @ u.T, np.eye(3))
+    np.testing.assert_array_equal(vt @ vt.T, np.eye(3))

@@ -83,7 +83,12 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
         if not fitted:
             continue
         for r in range(3):  # the sample itself lands within the threshold (CorrespondenceCheckerBasedOnDistance)
-            if np.sum((rotation @ a[r] + translation - b[r]) ** 2) >= squared:
+            gap = 0.0
+            for c in range(3):
+                e = (rotation[c, 0] * a[r, 0] + rotation[c, 1] * a[r, 1] + rotation[c, 2] * a[r, 2] + translation[c]
+                     - b[r, c])
+                gap += e * e
+            if gap >= squared:
                 ok = False
                 break
         if not ok:

@@ -8,6 +8,8 @@ this module's factor, :func:`point_to_point`.
 
 from __future__ import annotations
 
+import math
+
 import attrs
 import numpy as np
 from numba import njit
@@ -76,12 +78,26 @@ class MomentMatches(Matches):
 
 @njit(cache=True)  # once per iteration: numpy's per-call overhead on 3-vectors would cost more than the sums
 def _summarise(moments, count, centre):
-    """Rmse, means and cross-covariance from the sums of _pair_moments over ``count`` pairs, about ``centre``."""
+    """Rmse, means and cross-covariance from the sums of _pair_moments over ``count`` pairs, about ``centre``.
+
+    Plain loops (no numpy calls to compile)."""
+    s_mean = np.empty(3)
+    t_mean = np.empty(3)
+    cross = np.zeros((3, 3))
     if count == 0:
-        return 0.0, centre.copy(), centre.copy(), np.zeros((3, 3))
-    s_mean, t_mean = moments[1:4] / count, moments[4:7] / count
-    cross = moments[7:16].copy().reshape(3, 3) / count - np.outer(s_mean, t_mean)
-    return np.sqrt(moments[0] / count), s_mean + centre, t_mean + centre, cross
+        for r in range(3):
+            s_mean[r] = t_mean[r] = centre[r]
+        return 0.0, s_mean, t_mean, cross
+    for r in range(3):
+        s_mean[r] = moments[1 + r] / count
+        t_mean[r] = moments[4 + r] / count
+    for r in range(3):
+        for c in range(3):
+            cross[r, c] = moments[7 + 3 * r + c] / count - s_mean[r] * t_mean[c]
+    for r in range(3):
+        s_mean[r] += centre[r]
+        t_mean[r] += centre[r]
+    return math.sqrt(moments[0] / count), s_mean, t_mean, cross
 
 
 @attrs.frozen(kw_only=True)

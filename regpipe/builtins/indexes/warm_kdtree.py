@@ -31,12 +31,18 @@ import math
 import attrs
 import numpy as np
 
-from regpipe.builtins.indexes import _warm_kdtree as kernels
 from regpipe.component import Component
+from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit.index_checks import check_hint, check_k, check_max_distance, check_points, check_target
 from regpipe.kit.threads import run_ranges
 from regpipe.kit.validators import at_least_one, thread_count
+
+try:
+    from regpipe.builtins.indexes import _warm_kdtree as kernels
+except ImportError as exc:  # a source tree whose extension was never built: say so when the index is used
+    kernels, _NOT_BUILT = None, (f"warm-kdtree: regpipe's compiled kernels are not built here ({exc}); build them "
+                                 "with `pip install -e .` in regpipe's source folder")
 
 TOP_LEVELS = 6  # levels split in turn before the subtrees below them are built on threads
 
@@ -80,6 +86,8 @@ class WarmKDTreeIndex:
                                metadata={"doc": "threads for the build and the queries (-1: all cores)"})
 
     def build(self, points: np.ndarray) -> BuiltWarmKDTree:
+        if kernels is None:
+            raise PluginError(_NOT_BUILT)
         points = check_target(points, "warm-kdtree build")
         depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
         order, leaf_of, boxes, cells, frames, split_dim, split_value, sorted_points = build_tree(points, depth,

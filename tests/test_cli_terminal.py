@@ -266,7 +266,7 @@ def test_a_cold_run_says_it_compiles_on_stderr_and_json_stays_clean(cold):
     assert done.returncode == 0, done.stderr
     json.loads(done.stdout)  # stdout: the record alone
     lines = done.stderr.splitlines()
-    assert lines[0] == ("regpipe: compiling regpipe's kernels once for this machine (about 50 s on two cores for "
+    assert lines[0] == ("regpipe: compiling regpipe's kernels once for this machine (about 3 s on two cores for "
                         "the default pipeline; later runs load them from the cache)"), done.stderr
     assert lines[1].startswith("regpipe: kernels compiled in ") and len(lines) == 2, done.stderr
     assert json.loads((folder / "run-cache" / warmup.TIMES_FILE).read_text())  # kept for the next estimate
@@ -283,7 +283,7 @@ def test_a_cold_sweep_says_it_compiles_without_a_terminal(cold):
     assert done.returncode == 0 and done.stderr == "", done.stderr
     lines = done.stdout.splitlines()
     compiling = next(i for i, line in enumerate(lines) if line.startswith("compiling regpipe's kernels"))
-    assert "(about 50 s on two cores for the default pipeline; later runs load them from the cache)" in lines[compiling]
+    assert "(about 3 s on two cores for the default pipeline; later runs load them from the cache)" in lines[compiling]
     assert lines[compiling + 1].startswith("kernels compiled in "), done.stdout
     warm = again["bench"]
     assert warm.returncode == 0 and warm.stderr == "", warm.stderr

@@ -1,7 +1,8 @@
 """Warm-up: pay for compilation before a timed stage, never inside one.
 
-regpipe's kernels are compiled by numba on their first call in a process (or
-loaded from its on-disk cache, which also takes time).  A component whose
+Most of regpipe's kernels are compiled by numba on their first call in a
+process (or loaded from its on-disk cache, which also takes time); the ones
+built from Cython when regpipe is installed (warm-kdtree's) need neither.  A component whose
 first call is slower than the rest defines an optional method::
 
     def warm_up(self) -> None:
@@ -49,8 +50,8 @@ _warm: set[tuple[type, str]] = set()  # see _key
 _lock = threading.Lock()  # Dask runs tasks in threads; warm each component once
 
 #: What a first compile takes when none was measured here: the default pipeline (warm-kdtree, icp-plane) on two
-#: cores with an empty NUMBA_CACHE_DIR, 50 s measured (README).
-TYPICAL_COMPILE_S = 50.0
+#: cores with an empty NUMBA_CACHE_DIR, 2.3 s measured (benchmarks/first_run.py; warm-kdtree compiles nothing).
+TYPICAL_COMPILE_S = 3.0
 #: Beside numba's cache: the seconds of the last warm-up that compiled, by what was warmed (see watch's label).
 TIMES_FILE = "regpipe-compile-times.json"
 _KEPT_TIMES = 64  # labels remembered, the latest

@@ -2,7 +2,13 @@
 documented defaults, and against both libraries tuned by hand per case, in one process.
 
     python benchmarks/defaults_real.py [--only CASES] [--repeats N] [--json OUT] [--data DIR]
+                                       [--libraries regpipe,open3d,small_gicp] [--separate]
     REGPIPE_DATA_DIR=/work/shared/data/stanford python benchmarks/defaults_real.py --json defaults_real.json
+
+``--libraries`` measures only those libraries' contenders in this process (the others are not even imported);
+``--separate`` then reruns the script once per library, each in a fresh process of its own, and prints both
+times side by side with regpipe ``Pipeline()`` over Open3D's point-to-plane measured both ways: the check that
+libraries sharing a process do not slow each other down (their thread pools).
 
 DIR (default: $REGPIPE_REAL_DATA, else the repository's sibling ../shared/data/real) holds the files of its README.md.
 Cases (``--only``, a comma list of these names or prefixes of them, e.g. ``--only 3dmatch,bunny``):
@@ -107,6 +113,7 @@ TUNED = {
     "lidar-voxel": {"voxel": 0.5, "bound": 1.0, "normal_radius": 1.0},
 }
 BUNNY_PAIRS = (("bun045", "bun000"), ("ear_back", "bun180"), ("bun315", "bun270"))
+LIBRARIES = ("regpipe", "open3d", "small_gicp")
 
 
 def load_open3d():
@@ -121,8 +128,7 @@ def load_open3d():
     return open3d
 
 
-o3d = load_open3d()
-import small_gicp
+o3d = small_gicp = None  # loaded in main(), only for the libraries measured (--libraries)
 
 
 @dataclass
@@ -278,9 +284,8 @@ def o3d_cloud(points: np.ndarray):
 
 
 def open3d_run(method: str, tuned: bool):
-    registration = o3d.pipelines.registration
-
     def run(case: Case, start, shared: dict):
+        registration = o3d.pipelines.registration
         source, target = o3d_cloud(case.source.points), o3d_cloud(case.target.points)
         init = np.array(start.matrix)
         if tuned:
@@ -368,12 +373,17 @@ def start_for(library: str, case: Case, shared: dict):
         if "open3d_coarse" not in shared:
             shared["open3d_coarse"] = open3d_ransac(case)
         return shared["open3d_coarse"]
+    if "regpipe_coarse" not in shared:  # small_gicp measured without regpipe's rows (--libraries): untimed
+        report = regpipe.Pipeline(coarse="fpfh-gnc").run(case.source, case.target, initial=case.initial)
+        shared["regpipe_coarse"] = (report.coarse.transform, report.timings.coarse_s)
     return shared["regpipe_coarse"]  # small_gicp: regpipe's estimate (the regpipe rows run first)
 
 
-def run_case(case: Case, repeats: int, rows: list, timed: bool = True) -> None:
+def run_case(case: Case, repeats: int, rows: list, timed: bool = True, libraries=LIBRARIES) -> None:
     shared: dict = {}
     for name, (library, contender) in CONTENDERS.items():
+        if library not in libraries:
+            continue
         row = {"case": case.name, "contender": name, "start": case.start if not case.coarse else
                {"regpipe": "fpfh-gnc", "open3d": "Open3D RANSAC", "small_gicp": "regpipe fpfh-gnc"}[library]}
         try:
@@ -413,11 +423,58 @@ def markdown(rows: list) -> str:
     return "\n".join(lines)
 
 
+def separate_rows(argv: list[str], libraries) -> list:
+    """This script's rows with each library measured in a process of its own (--libraries L, --json)."""
+    import subprocess
+    import tempfile
+
+    passed = [a for a in argv if a != "--separate"]
+    cut = [i for i, a in enumerate(passed) if a in ("--json", "--libraries")]
+    for i in sorted(cut, reverse=True):
+        del passed[i:i + 2]
+    rows = []
+    for library in libraries:
+        with tempfile.TemporaryDirectory() as folder:
+            out = Path(folder) / "rows.json"
+            subprocess.run([sys.executable, __file__, *passed, "--libraries", library, "--json", str(out)],
+                           check=True, stdout=subprocess.DEVNULL)
+            rows += json.loads(out.read_text())["rows"]
+    return rows
+
+
+def comparison(together: list, apart: list) -> str:
+    """Seconds in one process and in separate ones, and regpipe Pipeline() / Open3D's point-to-plane both ways."""
+    alone = {(r["case"], r["contender"]): r["seconds"] for r in apart}
+    lines = ["| case | contender | one process s | separate processes s | separate / one |",
+             "|---|---|---:|---:|---:|"]
+    for r in together:
+        other = alone.get((r["case"], r["contender"]))
+        ratio = None if not (r["seconds"] and other) else other / r["seconds"]
+        lines.append(f"| {r['case']} | {r['contender']} | {fmt(r['seconds'], '.3f')} | {fmt(other, '.3f')} | "
+                     f"{fmt(ratio, '.2f')} |")
+    lines += ["", "| case | Pipeline() / Open3D p2l default, one process | separate | / Open3D p2l tuned, one "
+                  "process | separate |", "|---|---:|---:|---:|---:|"]
+    for case in dict.fromkeys(r["case"] for r in together):
+        def ratio(rows, against):
+            seconds = {r["contender"]: r["seconds"] for r in rows if r["case"] == case}
+            ours, theirs = seconds.get("regpipe Pipeline() [icp-plane]"), seconds.get(against)
+            return None if not (ours and theirs) else ours / theirs
+        lines.append(f"| {case} | {fmt(ratio(together, 'Open3D p2l default'), '.2f')} | "
+                     f"{fmt(ratio(apart, 'Open3D p2l default'), '.2f')} | "
+                     f"{fmt(ratio(together, 'Open3D p2l tuned'), '.2f')} | "
+                     f"{fmt(ratio(apart, 'Open3D p2l tuned'), '.2f')} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help="comma list of case names (or prefixes: 'bunny', 'lidar', '3dmatch')")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--libraries", default=",".join(LIBRARIES),
+                        help="comma list of the libraries to measure in this process (default: all)")
+    parser.add_argument("--separate", action="store_true",
+                        help="also measure each library in a process of its own, and compare with one process")
     parser.add_argument("--data", type=Path,
                         default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args(argv)
@@ -434,8 +491,17 @@ def main(argv=None) -> int:
         print("note: dragon skipped: REGPIPE_DATA_DIR is unset (point it at the Stanford models' folder)\n")
         wanted.remove("dragon")
 
+    libraries = tuple(name.strip() for name in args.libraries.split(",") if name.strip())
+    if set(libraries) - set(LIBRARIES):
+        parser.error(f"unknown libraries {sorted(set(libraries) - set(LIBRARIES))}; known: {', '.join(LIBRARIES)}")
+    global o3d, small_gicp
+    if "open3d" in libraries:
+        o3d = load_open3d()
+    if "small_gicp" in libraries:
+        import small_gicp
     print(f"regpipe {getattr(regpipe, '__version__', '?')} at {Path(regpipe.__file__).parent}, Open3D "
-          f"{o3d.__version__}, small_gicp, {THREADS} cores; repeats {args.repeats}")
+          f"{o3d.__version__ if o3d else '(not loaded)'}, small_gicp{'' if small_gicp else ' (not loaded)'}, "
+          f"{THREADS} cores; repeats {args.repeats}; in this process: {', '.join(libraries)}")
     print("tuned (voxel / bound / Open3D normal radius, m): " + "; ".join(
         f"{k} {v['voxel']:g} / {v['bound']:g} / {v['normal_radius']:g}" for k, v in TUNED.items())
           + f"; {TUNED_ITERATIONS} iterations, small_gicp on {THREADS} threads\n")
@@ -443,7 +509,7 @@ def main(argv=None) -> int:
     warm_case = case_lidar(True)
     warm_case.coarse = True  # warms the coarse stages too
     warm_case.name = "lidar-voxel"
-    run_case(warm_case, 1, [], timed=False)
+    run_case(warm_case, 1, [], timed=False, libraries=libraries)
     print(f"warm-up pass (every contender once on the voxelised LiDAR pair, untimed): "
           f"{time.perf_counter() - warm:.1f} s\n")
 
@@ -455,9 +521,14 @@ def main(argv=None) -> int:
               f"{case.target.diagonal:.3f}, start {rot:.2f} deg / {trans:.4f} m from the reference")
         for note in case.notes:
             print(f"  {note}")
-        run_case(case, args.repeats, rows)
+        run_case(case, args.repeats, rows, libraries=libraries)
     print()
     print(markdown(rows))
+    if args.separate:
+        separate = separate_rows(argv or sys.argv[1:], libraries)
+        print("\nThe same contenders, each library in a process of its own (fresh processes, same cases and "
+              "repeats):\n")
+        print(comparison(rows, separate))
     total = time.perf_counter() - began
     print(f"\nscript wall time {total:.0f} s")
     if args.json:

@@ -18,6 +18,9 @@ from regpipe.kit.validators import at_least_one, thread_count
 __all__ = ["KDTreeIndex", "BuiltKDTree"]
 
 
+#: Answers (queries x k) from which a query runs on the index's ``workers``; below, on the calling thread.
+PARALLEL_ANSWERS = 20_000
+
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
@@ -46,13 +49,17 @@ class BuiltKDTree:
     targets: int  # number of target points
     tree: cKDTree = attrs.field(repr=False)
 
+    def _workers(self, answers: int) -> int:
+        """The index's threads, or 1 for a small query: scipy starts new threads on every call (milliseconds)."""
+        return self.index.workers if answers >= PARALLEL_ANSWERS else 1
+
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
         """Exact 1-NN of each point; ``hint`` is checked and not used."""
         points = check_points(points, "kdtree query")
         bound = check_max_distance(max_distance)
         tree = self.tree
         check_hint(hint, len(points), tree.n)
-        distances, indices = tree.query(points, k=1, distance_upper_bound=bound, workers=self.index.workers)
+        distances, indices = tree.query(points, k=1, distance_upper_bound=bound, workers=self._workers(len(points)))
         indices = indices.astype(np.int64, copy=False)
         indices[indices == tree.n] = -1
         return distances, indices
@@ -68,7 +75,7 @@ class BuiltKDTree:
             return np.empty((0, k)), np.empty((0, k), dtype=np.int64)
         # a hair past the bound, then mark_misses: a target exactly at the bound counts, as in query
         upper = np.nextafter(bound, np.inf)
-        distances, indices = tree.query(points, k=k, distance_upper_bound=upper, workers=self.index.workers)
+        distances, indices = tree.query(points, k=k, distance_upper_bound=upper, workers=self._workers(m * k))
         distances = np.ascontiguousarray(np.reshape(distances, (m, k)), dtype=np.float64)  # 1-D when k == 1
         indices = np.ascontiguousarray(np.reshape(indices, (m, k)), dtype=np.int64)
         indices[indices == tree.n] = -1  # missing: past the bound, or past the N-th neighbour

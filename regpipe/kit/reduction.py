@@ -58,6 +58,7 @@ point-to-point, the same machine code as hand-written scalar sums).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -167,5 +168,11 @@ def sum_pairs(kernel: Callable, width: int, pairs: int, *args, workers: int = -1
 def upper_to_symmetric(values: np.ndarray, size: int) -> np.ndarray:
     """A size x size matrix from the row-major flat ``values`` whose upper triangle (diagonal included) holds the
     sums: the lower triangle is copied from it (what a factor summing only ``b >= a`` leaves)."""
-    upper = np.triu(np.reshape(values[:size * size], (size, size)))
-    return upper + np.triu(upper, 1).T
+    return np.asarray(values)[_mirrored(size)]
+
+
+@functools.cache
+def _mirrored(size: int) -> np.ndarray:
+    """For each entry (r, c) of a size x size matrix, the flat index of (min, max): one gather mirrors it."""
+    rows, columns = np.indices((size, size))
+    return np.minimum(rows, columns) * size + np.maximum(rows, columns)

@@ -430,93 +430,91 @@ cdef inline void _search(const Tree* t, double qx, double qy, double qz, double 
         node = (node - 1) >> 1
 
 
-cdef Tree _tree(const double[:, ::1] sorted_points, const int64_t[::1] order, const int64_t[::1] leaf_of,
-                const double[:, ::1] boxes, const double[:, ::1] cells, const double[:, ::1] frames,
-                const int64_t[::1] split_dim, const double[::1] split_value, int depth):
+cdef class SearchTree:
+    """A built tree's arrays, held (and their buffers acquired) once: each query call then passes only its own."""
+
     cdef Tree t
-    t.sorted_points = &sorted_points[0, 0]
-    t.order = &order[0]
-    t.leaf_of = &leaf_of[0]
-    t.boxes = &boxes[0, 0]
-    t.cells = &cells[0, 0]
-    t.frames = &frames[0, 0]
-    t.split_dim = &split_dim[0]
-    t.split_value = &split_value[0]
-    t.n = sorted_points.shape[0]
-    t.depth = depth
-    t.internal = (<int64_t>1 << depth) - 1
-    return t
+    cdef object arrays  # keeps the arrays the pointers in t point into alive
 
+    def __init__(self, const double[:, ::1] sorted_points, const int64_t[::1] order, const int64_t[::1] leaf_of,
+                 const double[:, ::1] boxes, const double[:, ::1] cells, const double[:, ::1] frames,
+                 const int64_t[::1] split_dim, const double[::1] split_value, int depth):
+        self.arrays = (sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value)
+        self.t.sorted_points = &sorted_points[0, 0]
+        self.t.order = &order[0]
+        self.t.leaf_of = &leaf_of[0]
+        self.t.boxes = &boxes[0, 0]
+        self.t.cells = &cells[0, 0]
+        self.t.frames = &frames[0, 0]
+        self.t.split_dim = &split_dim[0]
+        self.t.split_value = &split_value[0]
+        self.t.n = sorted_points.shape[0]
+        self.t.depth = depth
+        self.t.internal = (<int64_t>1 << depth) - 1
 
-def query(const double[:, ::1] sorted_points, const int64_t[::1] order, const int64_t[::1] leaf_of,
-          const double[:, ::1] boxes, const double[:, ::1] cells, const double[:, ::1] frames,
-          const int64_t[::1] split_dim, const double[::1] split_value, int depth, const double[:, ::1] queries,
-          double bound, const int64_t[::1] hint, double[::1] distances, int64_t[::1] indices, int64_t first,
-          int64_t last):
-    """Nearest target row of queries first..last-1 within ``bound`` (inf / -1 beyond), started at the hint's leaf
-    (an empty hint: none)."""
-    cdef Tree t = _tree(sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
-    cdef bint hinted = hint.shape[0] > 0
-    # search a hair past the bound, then keep what is within it: a target exactly at the bound counts
-    cdef double bound2 = nextafter(bound * bound, INFINITY)
-    cdef int64_t* stack = <int64_t*>malloc((depth + 2) * sizeof(int64_t))
-    cdef double* stack_bound = <double*>malloc((depth + 2) * sizeof(double))
-    cdef double best
-    cdef int64_t found, j, start
-    cdef double distance
-    if stack == NULL or stack_bound == NULL:
-        free(stack)
-        free(stack_bound)
-        raise MemoryError()
-    with nogil:
-        for j in range(first, last):
-            start = t.leaf_of[hint[j]] if hinted and hint[j] >= 0 else -1
-            _search(&t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, start, &best, &found, 1, stack,
-                    stack_bound)  # k = 1: the 1-NN scan
-            distance = sqrt(best)
-            if found >= 0 and distance <= bound:
-                distances[j] = distance
-                indices[j] = t.order[found]
-            else:
-                distances[j] = INFINITY
-                indices[j] = -1
-    free(stack)
-    free(stack_bound)
-
-
-def query_knn(const double[:, ::1] sorted_points, const int64_t[::1] order, const int64_t[::1] leaf_of,
-              const double[:, ::1] boxes, const double[:, ::1] cells, const double[:, ::1] frames,
-              const int64_t[::1] split_dim, const double[::1] split_value, int depth, const double[:, ::1] queries,
-              double bound, double[:, ::1] distances, int64_t[:, ::1] rows, int64_t first, int64_t last):
-    """The k = distances.shape[1] nearest target rows of queries first..last-1 within ``bound``, nearest first
-    (inf / -1 where fewer are in reach). Each query's buffer is its own rows of the answer."""
-    cdef Tree t = _tree(sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
-    cdef int k = <int>distances.shape[1]
-    cdef double bound2 = nextafter(bound * bound, INFINITY)
-    cdef int64_t* stack = <int64_t*>malloc((depth + 2) * sizeof(int64_t))
-    cdef double* stack_bound = <double*>malloc((depth + 2) * sizeof(double))
-    cdef int64_t j
-    cdef int i
-    cdef double distance
-    cdef double* best
-    cdef int64_t* found
-    if stack == NULL or stack_bound == NULL:
-        free(stack)
-        free(stack_bound)
-        raise MemoryError()
-    with nogil:
-        for j in range(first, last):
-            best = &distances[j, 0]
-            found = &rows[j, 0]
-            _search(&t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, -1, best, found, k, stack,
-                    stack_bound)
-            for i in range(k):
-                distance = sqrt(best[i])
-                if found[i] >= 0 and distance <= bound:
-                    best[i] = distance
-                    found[i] = t.order[found[i]]
+    def query(self, const double[:, ::1] queries, double bound, const int64_t[::1] hint, double[::1] distances,
+              int64_t[::1] indices, int64_t first, int64_t last):
+        """Nearest target row of queries first..last-1 within ``bound`` (inf / -1 beyond), started at the hint's
+        leaf (an empty hint: none)."""
+        cdef Tree* t = &self.t
+        cdef bint hinted = hint.shape[0] > 0
+        # search a hair past the bound, then keep what is within it: a target exactly at the bound counts
+        cdef double bound2 = nextafter(bound * bound, INFINITY)
+        cdef int64_t* stack = <int64_t*>malloc((t.depth + 2) * sizeof(int64_t))
+        cdef double* stack_bound = <double*>malloc((t.depth + 2) * sizeof(double))
+        cdef double best
+        cdef int64_t found, j, start
+        cdef double distance
+        if stack == NULL or stack_bound == NULL:
+            free(stack)
+            free(stack_bound)
+            raise MemoryError()
+        with nogil:
+            for j in range(first, last):
+                start = t.leaf_of[hint[j]] if hinted and hint[j] >= 0 else -1
+                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, start, &best, &found, 1, stack,
+                        stack_bound)
+                distance = sqrt(best)
+                if found >= 0 and distance <= bound:
+                    distances[j] = distance
+                    indices[j] = t.order[found]
                 else:
-                    best[i] = INFINITY
-                    found[i] = -1
-    free(stack)
-    free(stack_bound)
+                    distances[j] = INFINITY
+                    indices[j] = -1
+        free(stack)
+        free(stack_bound)
+
+    def query_knn(self, const double[:, ::1] queries, double bound, double[:, ::1] distances, int64_t[:, ::1] rows,
+                  int64_t first, int64_t last):
+        """The k = distances.shape[1] nearest target rows of queries first..last-1 within ``bound``, nearest first
+        (inf / -1 where fewer are in reach). Each query's buffer is its own rows of the answer."""
+        cdef Tree* t = &self.t
+        cdef int k = <int>distances.shape[1]
+        cdef double bound2 = nextafter(bound * bound, INFINITY)
+        cdef int64_t* stack = <int64_t*>malloc((t.depth + 2) * sizeof(int64_t))
+        cdef double* stack_bound = <double*>malloc((t.depth + 2) * sizeof(double))
+        cdef int64_t j
+        cdef int i
+        cdef double distance
+        cdef double* best
+        cdef int64_t* found
+        if stack == NULL or stack_bound == NULL:
+            free(stack)
+            free(stack_bound)
+            raise MemoryError()
+        with nogil:
+            for j in range(first, last):
+                best = &distances[j, 0]
+                found = &rows[j, 0]
+                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, -1, best, found, k, stack,
+                        stack_bound)
+                for i in range(k):
+                    distance = sqrt(best[i])
+                    if found[i] >= 0 and distance <= bound:
+                        best[i] = distance
+                        found[i] = t.order[found[i]]
+                    else:
+                        best[i] = INFINITY
+                        found[i] = -1
+        free(stack)
+        free(stack_bound)

@@ -92,8 +92,9 @@ class WarmKDTreeIndex:
         depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
         order, leaf_of, boxes, cells, frames, split_dim, split_value, sorted_points = build_tree(points, depth,
                                                                                                  self.workers)
+        tree = kernels.SearchTree(sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
         return BuiltWarmKDTree(self, len(points), sorted_points, order, leaf_of, boxes, cells, frames, split_dim,
-                               split_value, depth)
+                               split_value, depth, tree)
 
 
 @attrs.frozen(eq=False)
@@ -111,10 +112,7 @@ class BuiltWarmKDTree:
     split_dim: np.ndarray = attrs.field(repr=False)
     split_value: np.ndarray = attrs.field(repr=False)
     depth: int = attrs.field(repr=False)  # levels below the root: 2**depth leaves
-
-    def _tree(self) -> tuple:
-        return (self.sorted_points, self.order, self.leaf_of, self.boxes, self.cells, self.frames, self.split_dim,
-                self.split_value, self.depth)
+    search: object = attrs.field(repr=False)  # the compiled SearchTree over these arrays
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
         """Exact 1-NN of each point; a hint's leaf is where its search starts."""
@@ -124,9 +122,9 @@ class BuiltWarmKDTree:
         hint = _NO_HINT if hint is None else np.ascontiguousarray(hint, dtype=np.int64)
         distances = np.empty(len(queries))
         indices = np.empty(len(queries), dtype=np.int64)
-        tree = self._tree()
-        run_ranges(lambda first, last: kernels.query(*tree, queries, bound, hint, distances, indices, first, last),
-                   len(queries), workers=self.index.workers)
+        search = self.search.query
+        run_ranges(lambda first, last: search(queries, bound, hint, distances, indices, first, last), len(queries),
+                   workers=self.index.workers)
         return distances, indices
 
     def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
@@ -136,9 +134,9 @@ class BuiltWarmKDTree:
         bound = check_max_distance(max_distance)
         distances = np.empty((len(queries), k))
         rows = np.empty((len(queries), k), dtype=np.int64)
-        tree = self._tree()
-        run_ranges(lambda first, last: kernels.query_knn(*tree, queries, bound, distances, rows, first, last),
-                   len(queries), workers=self.index.workers, grain=256)
+        search = self.search.query_knn
+        run_ranges(lambda first, last: search(queries, bound, distances, rows, first, last), len(queries),
+                   workers=self.index.workers, grain=256)
         return distances, rows
 
 

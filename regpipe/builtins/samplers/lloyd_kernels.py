@@ -10,6 +10,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from regpipe.kit.threads import run_ranges
+
 
 @njit(parallel=True, cache=True)
 def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbours, radius):
@@ -194,29 +196,51 @@ def closest_in_cell(samples, site_of, points):
     return closest
 
 
-@njit(parallel=True, cache=True)
+@njit(nogil=True, cache=True)
+def neighbourhood_frames_rows(points, neighbours, centres, values, frames, first, last):
+    """Rows first..last-1 of :func:`neighbourhood_frames`, into its arrays."""
+    k = neighbours.shape[1]
+    a = np.empty((3, 3))
+    for i in range(first, last):
+        c0 = c1 = c2 = 0.0
+        for j in range(k):
+            row = neighbours[i, j]
+            c0 += points[row, 0]
+            c1 += points[row, 1]
+            c2 += points[row, 2]
+        c0, c1, c2 = c0 / k, c1 / k, c2 / k
+        for r in range(3):
+            for q in range(3):
+                a[r, q] = 0.0
+        for j in range(k):
+            row = neighbours[i, j]
+            d0, d1, d2 = points[row, 0] - c0, points[row, 1] - c1, points[row, 2] - c2
+            a[0, 0] += d0 * d0
+            a[0, 1] += d0 * d1
+            a[0, 2] += d0 * d2
+            a[1, 1] += d1 * d1
+            a[1, 2] += d1 * d2
+            a[2, 2] += d2 * d2
+        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
+        for r in range(3):
+            for q in range(3):
+                a[r, q] /= k
+        centres[i, 0], centres[i, 1], centres[i, 2] = c0, c1, c2
+        lam, vec = symmetric_eigen(a)
+        for r in range(3):
+            values[i, r] = lam[r]
+            for q in range(3):
+                frames[i, r, q] = vec[r, q]
+
+
 def neighbourhood_frames(points, neighbours):
     """Centroid, eigenvalues (descending) and eigenvectors (rows) of each point's neighbourhood covariance."""
-    count, k = neighbours.shape
+    count = neighbours.shape[0]
     centres = np.empty((count, 3))
     values = np.empty((count, 3))
     frames = np.empty((count, 3, 3))
-    for i in prange(count):
-        c = np.zeros(3)
-        for j in range(k):
-            c += points[neighbours[i, j]]
-        c /= k
-        a = np.zeros((3, 3))
-        for j in range(k):
-            d = points[neighbours[i, j]] - c
-            for r in range(3):
-                for q in range(3):
-                    a[r, q] += d[r] * d[q]
-        a /= k
-        centres[i] = c
-        lam, vec = symmetric_eigen(a)
-        values[i] = lam
-        frames[i] = vec
+    run_ranges(lambda first, last: neighbourhood_frames_rows(points, neighbours, centres, values, frames, first, last),
+               count, grain=2048)
     return centres, values, frames
 
 
@@ -224,84 +248,52 @@ def neighbourhood_frames(points, neighbours):
 def symmetric_eigen(a):
     """Eigenvalues (descending) and orthonormal eigenvectors (rows) of a symmetric 3 x 3 matrix.
 
-    Closed form (trigonometric solution of the characteristic cubic); a repeated
-    eigenvalue gets an arbitrary orthonormal basis of its eigenspace.
+    Cyclic Jacobi rotations in plain loops (no numpy calls: it compiles in a fraction of the time the closed form
+    with vector operations took); a repeated eigenvalue gets an orthonormal basis of its eigenspace.
     """
-    lam = np.zeros(3)
-    vec = np.eye(3)
-    p1 = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
-    q = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
-    p2 = (a[0, 0] - q) ** 2 + (a[1, 1] - q) ** 2 + (a[2, 2] - q) ** 2 + 2.0 * p1
-    p = math.sqrt(p2 / 6.0)
-    if p == 0.0:  # a multiple of the identity
-        lam[:] = q
-        return lam, vec
-    b = (a - q * np.eye(3)) / p
-    r = (
-        b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
-        - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
-        + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0])
-    ) / 2.0
-    r = min(1.0, max(-1.0, r))
-    phi = math.acos(r) / 3.0
-    lam[0] = q + 2.0 * p * math.cos(phi)
-    lam[2] = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    lam[1] = 3.0 * q - lam[0] - lam[2]
-    # the eigenvector of the most separated eigenvalue first, from a cross product of two rows of (a - lam I)
-    spread_low, spread_high = lam[1] - lam[2], lam[0] - lam[1]
-    first = 2 if spread_low >= spread_high else 0
-    v = _null_vector(a, lam[first])
-    vec[first] = v
-    # the other two span the plane orthogonal to v; take the one of lam[1] from (a - lam[1] I) restricted to it
-    u = _any_orthogonal(v)
-    w = np.cross(v, u)
-    # 2 x 2 problem in the (u, w) basis
-    au, aw = a @ u, a @ w
-    m00, m01, m11 = u @ au, u @ aw, w @ aw
-    angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
-    e = math.cos(angle) * u + math.sin(angle) * w
-    f = -math.sin(angle) * u + math.cos(angle) * w
-    ve, vf = e @ (a @ e), f @ (a @ f)
-    if ve < vf:
-        e, f, ve, vf = f, e, vf, ve
-    if first == 2:
-        vec[0], vec[1] = e, f
-        lam[0], lam[1] = ve, vf
-    else:
-        vec[1], vec[2] = e, f
-        lam[1], lam[2] = ve, vf
+    m = np.empty((3, 3))
+    v = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            m[r, c] = a[r, c]
+            v[r, c] = 1.0 if r == c else 0.0
+    for _ in range(50):
+        off = m[0, 1] * m[0, 1] + m[0, 2] * m[0, 2] + m[1, 2] * m[1, 2]
+        if off == 0.0 or off <= 1e-32 * (m[0, 0] * m[0, 0] + m[1, 1] * m[1, 1] + m[2, 2] * m[2, 2]):
+            break
+        for pair in range(3):
+            p = 0 if pair < 2 else 1
+            q = 1 if pair == 0 else 2
+            if m[p, q] == 0.0:
+                continue
+            theta = (m[q, q] - m[p, p]) / (2.0 * m[p, q])
+            t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            cos = 1.0 / math.sqrt(t * t + 1.0)
+            sin = t * cos
+            for k in range(3):
+                x, y = m[k, p], m[k, q]
+                m[k, p], m[k, q] = cos * x - sin * y, sin * x + cos * y
+            for k in range(3):
+                x, y = m[p, k], m[q, k]
+                m[p, k], m[q, k] = cos * x - sin * y, sin * x + cos * y
+            for k in range(3):
+                x, y = v[k, p], v[k, q]
+                v[k, p], v[k, q] = cos * x - sin * y, sin * x + cos * y
+    order = np.empty(3, np.int64)  # by descending eigenvalue (three elements: insertion)
+    for c in range(3):
+        order[c] = c
+    for i in range(1, 3):
+        j = i
+        while j > 0 and m[order[j], order[j]] > m[order[j - 1], order[j - 1]]:
+            order[j], order[j - 1] = order[j - 1], order[j]
+            j -= 1
+    lam = np.empty(3)
+    vec = np.empty((3, 3))
+    for i in range(3):
+        lam[i] = m[order[i], order[i]]
+        for k in range(3):
+            vec[i, k] = v[k, order[i]]
     return lam, vec
-
-
-@njit(cache=True)
-def _null_vector(a, value):
-    m = a - value * np.eye(3)
-    c0 = np.cross(m[0], m[1])
-    c1 = np.cross(m[0], m[2])
-    c2 = np.cross(m[1], m[2])
-    n0, n1, n2 = c0 @ c0, c1 @ c1, c2 @ c2
-    best, norm = c0, n0
-    if n1 > norm:
-        best, norm = c1, n1
-    if n2 > norm:
-        best, norm = c2, n2
-    if norm == 0.0:  # rank <= 1: any vector orthogonal to the non-zero row
-        row = m[0]
-        for r in range(1, 3):
-            if m[r] @ m[r] > row @ row:
-                row = m[r]
-        if row @ row == 0.0:
-            return np.array([0.0, 0.0, 1.0])
-        return _any_orthogonal(row / math.sqrt(row @ row))
-    return best / math.sqrt(norm)
-
-
-@njit(cache=True)
-def _any_orthogonal(v):
-    axis = np.zeros(3)
-    axis[np.argmin(np.abs(v))] = 1.0
-    u = np.cross(v, axis)
-    return u / math.sqrt(u @ u)
 
 
 @njit(cache=True)

@@ -20,9 +20,10 @@ Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals ov
 ``query_knn`` rows, orientation, plane covariances), regpipe.kit.robust (IRLS weights of
 robust kernels), regpipe.kit.features (FPFH descriptors); for compiled index searches,
 regpipe.kit.knn (the sorted k-buffer); for compiled ICP sums, regpipe.kit.reduction
-(``reduce_pairs``: the parallel walk over the pairs that checks rows, counts broken ones and
-sums a per-pair *factor*'s terms, as icp, icp-plane and gicp do; ``local_array``: fixed-size
-scratch on the stack, free per pair; ``upper_to_symmetric``).
+(``reduce_pairs``: the walk over the pairs that checks rows, counts broken ones and sums a
+per-pair *factor*'s terms, as icp, icp-plane and gicp do; ``sum_pairs`` runs it on threads;
+``local_array``: fixed-size scratch on the stack, free per pair; ``upper_to_symmetric``);
+for kernels on threads, regpipe.kit.threads (``run_ranges``).
 
 Also in their modules: regpipe.kit.scale (lengths from the data: ``point_spacing``, ``DataScale``; a
 component with lengths to choose defines ``scaled(scale)``), regpipe.kit.kdtree (the reference exact index, scipy's), regpipe.kit.surface (the
@@ -33,11 +34,16 @@ on); conformance checks for a plugin's tests are in regpipe.testing.
 # The names are imported from their modules when first used (PEP 562): a command that needs only the validators
 # (the command line's parser) does not load numba or scipy.
 _LAZY = {
-    **dict.fromkeys(('DegenerateCorrespondences', 'best_fit_transform', 'fit_from_moments'), 'regpipe.kit.alignment'),
-    **dict.fromkeys(('CONVERGED_REASONS', 'Cycle', 'MaxIterations', 'RelativeChange', 'SmallMotion', 'State', 'StopReason', 'TimeBudget', 'rms_motion'), 'regpipe.kit.convergence'),
-    **dict.fromkeys(('ICPLoop', 'MIN_PAIRS', 'Matches', 'Pairing', 'check_rows', 'move_points'), 'regpipe.kit.icp'),
-    **dict.fromkeys(('check_hint', 'check_k', 'check_max_distance', 'check_points', 'check_target', 'checked_answer', 'index_name', 'mark_misses', 'nearest', 'takes_hint'), 'regpipe.kit.index_checks'),
-    **dict.fromkeys(('MAX_SAMPLE_POINTS', 'MAX_THREADS', 'at_least_one', 'fraction_below_one', 'non_negative', 'open_unit_interval', 'point_count', 'positive', 'positive_or_infinite', 'seed_value', 'thread_count'), 'regpipe.kit.validators'),
+    **dict.fromkeys(("DegenerateCorrespondences", "best_fit_transform", "fit_from_moments"), "regpipe.kit.alignment"),
+    **dict.fromkeys(("CONVERGED_REASONS", "Cycle", "MaxIterations", "RelativeChange", "SmallMotion", "State",
+                     "StopReason", "TimeBudget", "rms_motion"), "regpipe.kit.convergence"),
+    **dict.fromkeys(("ICPLoop", "MIN_PAIRS", "Matches", "Pairing", "check_rows", "move_points"), "regpipe.kit.icp"),
+    **dict.fromkeys(("check_hint", "check_k", "check_max_distance", "check_points", "check_target",
+                     "checked_answer", "index_name", "mark_misses", "nearest", "takes_hint"),
+                    "regpipe.kit.index_checks"),
+    **dict.fromkeys(("MAX_SAMPLE_POINTS", "MAX_THREADS", "at_least_one", "fraction_below_one", "non_negative",
+                     "open_unit_interval", "point_count", "positive", "positive_or_infinite", "seed_value",
+                     "thread_count"), "regpipe.kit.validators"),
 }
 
 

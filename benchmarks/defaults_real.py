@@ -39,6 +39,8 @@ Cases (``--only``, a comma list of these names or prefixes of them, e.g. ``--onl
 
 Contenders:
 
+- regpipe with the tuned rows' voxel and nothing else: ``Pipeline(sampler="voxel(size=VOXEL)")`` (the rest from the
+  data), the row to hold against the tuned Open3D ones.
 - regpipe with no parameters: ``Pipeline()`` (icp-plane, the default), and ``Pipeline(registrar="icp")`` and
   ``Pipeline(registrar="gicp")``, no parameter of theirs given, each ``.run(source, target, initial=..., ground_truth=...)``: whatever regpipe's
   defaults are when this runs is what is measured.  Time: the report's ``total_s`` (sampling, index build, coarse,
@@ -264,9 +266,10 @@ def builders(data: Path) -> dict:
 # Each returns (estimate, notes) and is timed around the call; a coarse case hands each its start (see run_case).
 
 
-def regpipe_run(kwargs: dict):
+def regpipe_run(kwargs: dict, voxelised: bool = False):
     def run(case: Case, start, shared: dict):
-        pipeline = regpipe.Pipeline(**kwargs, **({"coarse": "fpfh-gnc"} if case.coarse else {}))
+        sampler = {"sampler": f"voxel(size={case.tuned['voxel']!r})"} if voxelised else {}
+        pipeline = regpipe.Pipeline(**kwargs, **sampler, **({"coarse": "fpfh-gnc"} if case.coarse else {}))
         report = pipeline.run(case.source, case.target, initial=start, ground_truth=case.reference)
         timings = report.timings
         extra = {"seconds": timings.total_s - (timings.coarse_s or 0.0), "coarse_s": timings.coarse_s,
@@ -334,6 +337,7 @@ CONTENDERS = {
     "Open3D GICP default": ("open3d", open3d_run("gicp", False)),
     "small_gicp GICP default": ("small_gicp", small_gicp_run("GICP", False)),
     "small_gicp PLANE_ICP default": ("small_gicp", small_gicp_run("PLANE_ICP", False)),
+    "regpipe Pipeline(sampler=voxel) [tuned voxel]": ("regpipe", regpipe_run({}, voxelised=True)),
     "Open3D p2l tuned": ("open3d", open3d_run("plane", True)),
     "Open3D GICP tuned": ("open3d", open3d_run("gicp", True)),
     "small_gicp GICP tuned": ("small_gicp", small_gicp_run("GICP", True)),
@@ -452,17 +456,18 @@ def comparison(together: list, apart: list) -> str:
         ratio = None if not (r["seconds"] and other) else other / r["seconds"]
         lines.append(f"| {r['case']} | {r['contender']} | {fmt(r['seconds'], '.3f')} | {fmt(other, '.3f')} | "
                      f"{fmt(ratio, '.2f')} |")
-    lines += ["", "| case | Pipeline() / Open3D p2l default, one process | separate | / Open3D p2l tuned, one "
-                  "process | separate |", "|---|---:|---:|---:|---:|"]
+    lines += ["", "| case | Pipeline() / Open3D p2l default, one process | separate | Pipeline(sampler=voxel) / "
+                  "Open3D p2l tuned, one process | separate |", "|---|---:|---:|---:|---:|"]
     for case in dict.fromkeys(r["case"] for r in together):
-        def ratio(rows, against):
+        def ratio(rows, ours, against):
             seconds = {r["contender"]: r["seconds"] for r in rows if r["case"] == case}
-            ours, theirs = seconds.get("regpipe Pipeline() [icp-plane]"), seconds.get(against)
-            return None if not (ours and theirs) else ours / theirs
-        lines.append(f"| {case} | {fmt(ratio(together, 'Open3D p2l default'), '.2f')} | "
-                     f"{fmt(ratio(apart, 'Open3D p2l default'), '.2f')} | "
-                     f"{fmt(ratio(together, 'Open3D p2l tuned'), '.2f')} | "
-                     f"{fmt(ratio(apart, 'Open3D p2l tuned'), '.2f')} |")
+            mine, theirs = seconds.get(ours), seconds.get(against)
+            return None if not (mine and theirs) else mine / theirs
+        plain, voxel = "regpipe Pipeline() [icp-plane]", "regpipe Pipeline(sampler=voxel) [tuned voxel]"
+        lines.append(f"| {case} | {fmt(ratio(together, plain, 'Open3D p2l default'), '.2f')} | "
+                     f"{fmt(ratio(apart, plain, 'Open3D p2l default'), '.2f')} | "
+                     f"{fmt(ratio(together, voxel, 'Open3D p2l tuned'), '.2f')} | "
+                     f"{fmt(ratio(apart, voxel, 'Open3D p2l tuned'), '.2f')} |")
     return "\n".join(lines)
 
 

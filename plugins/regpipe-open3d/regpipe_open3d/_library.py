@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import importlib.machinery
+import importlib.util
 import sys
+from pathlib import Path
 
 LIBUSB = "libusb-1.0.so.0"
 _LIBUSB_FIX = (
@@ -58,3 +61,31 @@ def o3d():
         raise ImportError(f"Open3D is installed but cannot be loaded: {type(exc).__name__}: {message}") from exc
     return open3d
 
+
+
+def check() -> None:
+    """Raise the ImportError :func:`o3d` would, without Open3D's Python start-up (0.7 s): load its native library.
+
+    What breaks Open3D on a new machine is its native library (libusb-1.0 missing, a broken install), so loading
+    that library with the dynamic linker, as its import would, tells whether the import will work in a tenth of
+    the time. Where the library is not found as a file (not installed, or a stand-in package), it imports instead.
+    """
+    spec = importlib.util.find_spec("open3d") if "open3d" not in sys.modules else None
+    folders = [] if spec is None or spec.submodule_search_locations is None else list(spec.submodule_search_locations)
+    suffixes = importlib.machinery.EXTENSION_SUFFIXES
+    native = [path for folder in folders for suffix in suffixes if (path := Path(folder) / f"pybind{suffix}").is_file()]
+    if not native:
+        o3d()
+        return
+    try:
+        _preload_libusb()
+    except OSError as exc:
+        raise ImportError(f"the libusb-1.0 library shipped by libusb-package cannot be loaded ({exc}); "
+                          f"{_LIBUSB_FIX}") from exc
+    try:
+        ctypes.CDLL(str(native[0]))
+    except OSError as exc:
+        message = " ".join(str(exc).split())
+        if "libusb" in message:
+            raise ImportError(f"Open3D's native library cannot find {LIBUSB} ({message}); {_LIBUSB_FIX}") from exc
+        raise ImportError(f"Open3D is installed but cannot be loaded: OSError: {message}") from exc

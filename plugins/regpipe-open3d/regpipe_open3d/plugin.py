@@ -1,15 +1,16 @@
 """The regpipe plugin of regpipe-open3d.
 
 Declaring the components does not import Open3D (seconds of start-up for every
-regpipe command); regpipe_check does, before the first component is built and
-when `regpipe plugins` lists plugins.
+regpipe command); regpipe_check loads its native library (what fails on a new
+machine: a tenth of the import's time), before the first component is built and
+when `regpipe plugins` lists plugins. The components import Open3D when first used.
 """
 
 from __future__ import annotations
 
 from regpipe import Component, hookimpl
 
-from regpipe_open3d._library import o3d
+from regpipe_open3d._library import check
 from regpipe_open3d.coarse import Open3DFGR, Open3DFPFHRansac
 from regpipe_open3d.indexes import Open3DKDTreeIndex
 from regpipe_open3d.registrars import Open3DGeneralizedICP, Open3DPointToPlaneICP, Open3DPointToPointICP
@@ -33,4 +34,4 @@ def regpipe_components():
 
 @hookimpl
 def regpipe_check():
-    o3d()
+    check()

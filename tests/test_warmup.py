@@ -85,7 +85,7 @@ def fresh_runs(request) -> dict:
             wanted[case] = (SCRIPT, json.dumps([case]))
         elif item.originalname == "test_a_warmed_up_index_compiles_nothing_for_knn_queries":
             wanted["knn"] = (KNN_SCRIPT, json.dumps(["brute", "warm-kdtree", "delaunay", "kdtree"]))
-            wanted["knn without warm-up"] = (KNN_SCRIPT, json.dumps(["warm-kdtree"]), "no warm-up")
+            wanted["knn without warm-up"] = (KNN_SCRIPT, json.dumps(["warm-kdtree", "brute"]), "no warm-up")
         elif item.originalname == "test_the_check_above_can_fail":
             wanted["no warm-up"] = (SCRIPT.replace("pipeline.warm_up()", "pass"), json.dumps(CASES[:1]))
     with concurrent.futures.ThreadPoolExecutor(max(1, min(len(wanted), os.cpu_count() or 1))) as pool:
@@ -144,14 +144,16 @@ KNN_SCRIPT = textwrap.dedent("""
 @pytest.mark.slow
 def test_a_warmed_up_index_compiles_nothing_for_knn_queries(fresh_runs):
     """An index's warm-up compiles its k-NN kernels too, for the calls normals estimation makes (read-only
-    target points, k = 20) and for bounded ones; and without the warm-up the check sees them compiled."""
+    target points, k = 20) and for bounded ones; and without the warm-up the check sees brute's compiled, while
+    warm-kdtree (C, built at install) compiles nothing even then."""
     out = fresh_runs["knn"]  # brute, warm-kdtree, delaunay, kdtree
     assert out.returncode == 0, out.stderr[-3000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
-    out = fresh_runs["knn without warm-up"]  # warm-kdtree
+    out = fresh_runs["knn without warm-up"]  # warm-kdtree, brute
     assert out.returncode == 0, out.stderr[-3000:]
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
-    assert any(kernel.endswith("_knn_query") for _, kernel, _ in compiled), compiled
+    assert any(spec == "brute" and kernel.endswith("._knn") for spec, kernel, _ in compiled), compiled
+    assert not [entry for entry in compiled if entry[0] == "warm-kdtree"], compiled
 
 
 @pytest.mark.slow  # a fresh process, compiling
@@ -160,7 +162,7 @@ def test_the_check_above_can_fail(fresh_runs):
     out = fresh_runs["no warm-up"]  # the first case without its warm-up
     assert out.returncode == 0, out.stderr[-3000:]
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
-    assert any("_pair_moments" in kernel for _, _, _, kernel, _ in compiled), compiled
+    assert any("_moment_chunks" in kernel for _, _, _, kernel, _ in compiled), compiled
 
 
 class Counting:

@@ -45,6 +45,7 @@ except ImportError as exc:  # a source tree whose extension was never built: say
                                  "with `pip install -e .` in regpipe's source folder")
 
 TOP_LEVELS = 6  # levels split in turn before the subtrees below them are built on threads
+PARALLEL_BUILD = 50_000  # points from which the subtrees are built on threads (below, a thread's start costs more)
 
 
 def build_tree(points: np.ndarray, depth: int, workers: int):
@@ -64,9 +65,10 @@ def build_tree(points: np.ndarray, depth: int, workers: int):
     top = min(depth, TOP_LEVELS)
     if top > 0:
         kernels.split_levels(points, order, boxes, split_dim, split_value, depth, 0, top - 1, 0, 1)
+    subtrees = 1 << top
     run_ranges(lambda first, last: kernels.split_levels(points, order, boxes, split_dim, split_value, depth, top,
                                                         depth, first, last),
-               1 << top, workers=workers, grain=1 if n >= 50_000 else 1 << top)
+               subtrees, workers=workers, grain=1 if n >= PARALLEL_BUILD else subtrees)
     sorted_points = np.empty((n, 3))
     leaf_of = np.empty(n, np.int64)  # by target row: the leaf holding it, where a search hinted with it starts
     kernels.sort_rows(points, order, depth, sorted_points, leaf_of)

@@ -173,7 +173,7 @@ def try_fit_from_moments(source_mean, target_mean, covariance):
     translation = np.zeros(3)
     for k in range(3):
         rotation[k, k] = 1.0
-    if not (np.isfinite(s[0]) and s[0] > 0.0):
+    if not (math.isfinite(s[0]) and s[0] > 0.0):
         return rotation, translation, COINCIDENT
     if s[1] <= COLLINEAR_TOL * s[0]:
         return rotation, translation, COLLINEAR

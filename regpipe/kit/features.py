@@ -19,7 +19,9 @@ angles to mean the same on both clouds (regpipe.kit.normals.orient_towards).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from regpipe.kit.threads import run_ranges
 
 BINS = 11
 #: Length of one FPFH: three histograms of 11 bins.
@@ -60,9 +62,9 @@ def _pair(p, n, q, m):
     return theta, alpha, phi, True
 
 
-@njit(parallel=True, cache=True)
-def _spfh(points, normals, rows, out):
-    for i in prange(rows.shape[0]):
+@njit(nogil=True, cache=True)
+def _spfh(points, normals, rows, out, first, last):
+    for i in range(first, last):
         others = 0
         for j in range(rows.shape[1]):
             if rows[i, j] >= 0 and rows[i, j] != i:
@@ -82,9 +84,9 @@ def _spfh(points, normals, rows, out):
             out[i, 2 * BINS + _bin(phi, -1.0, 2.0)] += step
 
 
-@njit(parallel=True, cache=True)
-def _fpfh(spfh, rows, squared, out):
-    for i in prange(rows.shape[0]):
+@njit(nogil=True, cache=True)
+def _fpfh(spfh, rows, squared, out, first, last):
+    for i in range(first, last):
         sums = np.zeros(3)
         acc = np.zeros(FPFH_LENGTH)
         for j in range(rows.shape[1]):
@@ -118,7 +120,8 @@ def fpfh(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, distances: n
         raise ValueError(f"rows must lie in [-1, {len(points)})")
     squared = np.where(rows >= 0, distances * distances, 0.0)
     spfh = np.zeros((len(points), FPFH_LENGTH))
-    _spfh(points, normals, rows, spfh)
+    run_ranges(lambda first, last: _spfh(points, normals, rows, spfh, first, last), len(points), grain=512)
     out = np.zeros((len(points), FPFH_LENGTH))
-    _fpfh(spfh, rows, np.ascontiguousarray(squared), out)
+    squared = np.ascontiguousarray(squared)
+    run_ranges(lambda first, last: _fpfh(spfh, rows, squared, out, first, last), len(points), grain=1024)
     return out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import attrs
 import numpy as np
 from numba import njit
@@ -16,8 +18,11 @@ from regpipe.kit.alignment import FITTED, try_fit_from_moments
 @njit(cache=True)
 def _kabsch3(a, b):
     """R, t mapping the three rows of ``a`` onto those of ``b`` (least squares), ok False for a degenerate sample."""
-    ma = (a[0] + a[1] + a[2]) / 3.0
-    mb = (b[0] + b[1] + b[2]) / 3.0
+    ma = np.empty(3)  # plain loops throughout: array expressions cost seconds of compilation
+    mb = np.empty(3)
+    for c in range(3):
+        ma[c] = (a[0, c] + a[1, c] + a[2, c]) / 3.0
+        mb[c] = (b[0, c] + b[1, c] + b[2, c]) / 3.0
     h = np.zeros((3, 3))
     for i in range(3):
         for r in range(3):
@@ -46,14 +51,16 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
     np.random.seed(seed)
     n = src.shape[0]
     squared = threshold * threshold
-    best_r, best_t, best = np.eye(3), np.zeros(3), 0
+    best_r, best_t, best = np.zeros((3, 3)), np.zeros(3), 0
+    for c in range(3):
+        best_r[c, c] = 1.0
     a = np.empty((3, 3))
     b = np.empty((3, 3))
     idx = np.empty(3, np.int64)
     needed = max_iterations
     iteration = 0
     hypotheses = 0
-    log_miss = np.log(1.0 - confidence)
+    log_miss = math.log(1.0 - confidence)
     while iteration < needed:
         iteration += 1
         idx[0] = np.random.randint(n)
@@ -67,8 +74,9 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
         if idx[2] >= high:
             idx[2] += 1
         for r in range(3):
-            a[r] = src[idx[r]]
-            b[r] = dst[idx[r]]
+            for c in range(3):
+                a[r, c] = src[idx[r], c]
+                b[r, c] = dst[idx[r], c]
         ok = True
         for p in range(3):  # edge lengths agree (Open3D's CorrespondenceCheckerBasedOnEdgeLength)
             q = (p + 1) % 3
@@ -102,9 +110,9 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
             if hit >= 1.0:
                 needed = iteration
             elif hit > 0.0:
-                estimate = log_miss / np.log(1.0 - hit)
+                estimate = log_miss / math.log(1.0 - hit)
                 if estimate < needed:
-                    needed = max(iteration, int(np.ceil(estimate)))
+                    needed = max(iteration, int(math.ceil(estimate)))
     return best_r, best_t, best, iteration, hypotheses
 
 

@@ -8,12 +8,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from regpipe.kit.threads import run_ranges
 
 
-@njit(parallel=True, cache=True)
 def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbours, radius):
     """Move every sample to its nearest site, looking only near the site it had; in place.
 
@@ -32,10 +31,20 @@ def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbo
 
     Returns a mask of the samples none of the bounds settled: they need a full search.
     """
-    count = samples.shape[0]
-    width = neighbours.shape[1]
     half_gap = np.empty(sites.shape[0])
-    for a in prange(sites.shape[0]):
+    run_ranges(lambda first, last: _half_gaps(sites, neighbours, radius, half_gap, first, last), sites.shape[0],
+               grain=4096)
+    unsure = np.zeros(samples.shape[0], dtype=np.bool_)
+    run_ranges(lambda first, last: _assign_rows(samples, sites, site_of, distance2, second, slack, neighbours, radius,
+                                                half_gap, unsure, first, last), samples.shape[0], grain=4096)
+    return unsure
+
+
+@njit(nogil=True, cache=True)
+def _half_gaps(sites, neighbours, radius, half_gap, first, last):
+    """Half the distance from each site (first..last-1) to its nearest graph neighbour, at most half its radius."""
+    width = neighbours.shape[1]
+    for a in range(first, last):
         gap = radius[a]
         for k in range(width):
             s = neighbours[a, k]
@@ -43,8 +52,13 @@ def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbo
                 dx, dy, dz = sites[s, 0] - sites[a, 0], sites[s, 1] - sites[a, 1], sites[s, 2] - sites[a, 2]
                 gap = min(gap, math.sqrt(dx * dx + dy * dy + dz * dz))
         half_gap[a] = 0.5 * gap
-    unsure = np.zeros(count, dtype=np.bool_)
-    for i in prange(count):
+
+
+@njit(nogil=True, cache=True)
+def _assign_rows(samples, sites, site_of, distance2, second, slack, neighbours, radius, half_gap, unsure, first, last):
+    """Samples first..last-1 of :func:`assign_from_graph`."""
+    width = neighbours.shape[1]
+    for i in range(first, last):
         x, y, z = samples[i, 0], samples[i, 1], samples[i, 2]
         own = site_of[i]
         dx, dy, dz = x - sites[own, 0], y - sites[own, 1], z - sites[own, 2]
@@ -74,7 +88,6 @@ def assign_from_graph(samples, sites, site_of, distance2, second, slack, neighbo
             second[i] = 0.0
         else:
             second[i] = min(math.sqrt(next_d2), outside)
-    return unsure
 
 
 @njit(cache=True)
@@ -115,24 +128,39 @@ def advance(sites, new, drift):
 
 
 CHUNKS = 4  # fixed, so that sums come out bit-identical whatever the number of threads
+PARALLEL_SAMPLES = 8192  # samples from which the chunks run on threads
 
 
-@njit(parallel=True, cache=True)
 def cell_centroids(samples, weights, site_of, sites):
     """Weighted centroid of each site's cell (the site itself for a weightless cell), and which cells hold weight."""
     count, size = sites.shape[0], samples.shape[0]
-    step = (size + CHUNKS - 1) // CHUNKS
     partial = np.zeros((CHUNKS, count, 4))
-    for c in prange(CHUNKS):
+    run_ranges(lambda first, last: _cell_sums(samples, weights, site_of, partial, first, last), CHUNKS,
+               grain=1 if size >= PARALLEL_SAMPLES else CHUNKS)
+    new = sites.copy()
+    filled = np.zeros(count, dtype=np.bool_)
+    run_ranges(lambda first, last: _centroids(partial, new, filled, first, last), count, grain=4096)
+    return new, filled
+
+
+@njit(nogil=True, cache=True)
+def _cell_sums(samples, weights, site_of, partial, first, last):
+    """Chunks first..last-1 of the samples: each cell's weighted coordinate sums and weight, per chunk."""
+    size = samples.shape[0]
+    step = (size + CHUNKS - 1) // CHUNKS
+    for c in range(first, last):
         for i in range(c * step, min(size, (c + 1) * step)):
             s, w = site_of[i], weights[i]
             partial[c, s, 0] += w * samples[i, 0]
             partial[c, s, 1] += w * samples[i, 1]
             partial[c, s, 2] += w * samples[i, 2]
             partial[c, s, 3] += w
-    new = sites.copy()
-    filled = np.zeros(count, dtype=np.bool_)
-    for s in prange(count):
+
+
+@njit(nogil=True, cache=True)
+def _centroids(partial, new, filled, first, last):
+    """Sites first..last-1: the chunks' sums added in chunk order (the same bits on any thread count)."""
+    for s in range(first, last):
         x, y, z, mass = 0.0, 0.0, 0.0, 0.0
         for c in range(CHUNKS):
             x += partial[c, s, 0]
@@ -142,17 +170,21 @@ def cell_centroids(samples, weights, site_of, sites):
         if mass > 0.0:
             filled[s] = True
             new[s, 0], new[s, 1], new[s, 2] = x / mass, y / mass, z / mass
-    return new, filled
 
 
-@njit(parallel=True, cache=True)
 def project_sites(sites, closest, filled, mode, plane_of, plane_centres, plane_normals, inputs, origin):
     """Put each filled cell's site back on the surface, in place.
 
     ``closest[s]`` is the cell's sample nearest the site.  ``mode`` 1: onto that
     sample's plane (``plane_centres``, ``plane_normals``); 2: onto its input point.
     """
-    for s in prange(sites.shape[0]):
+    run_ranges(lambda first, last: _project_rows(sites, closest, filled, mode, plane_of, plane_centres, plane_normals,
+                                                 inputs, origin, first, last), sites.shape[0], grain=4096)
+
+
+@njit(nogil=True, cache=True)
+def _project_rows(sites, closest, filled, mode, plane_of, plane_centres, plane_normals, inputs, origin, first, last):
+    for s in range(first, last):
         i = closest[s]
         if not filled[s] or i < 0:
             continue
@@ -169,14 +201,23 @@ def project_sites(sites, closest, filled, mode, plane_of, plane_centres, plane_n
                 sites[s, j] = inputs[o, j]
 
 
-@njit(parallel=True, cache=True)
 def closest_in_cell(samples, site_of, points):
     """For each site, its cell's sample closest to ``points[site]`` (-1 for an empty cell)."""
     count, size = points.shape[0], samples.shape[0]
-    step = (size + CHUNKS - 1) // CHUNKS
     best = np.full((CHUNKS, count), -1, dtype=np.int64)
     best_d2 = np.full((CHUNKS, count), np.inf)
-    for c in prange(CHUNKS):
+    run_ranges(lambda first, last: _closest_chunks(samples, site_of, points, best, best_d2, first, last), CHUNKS,
+               grain=1 if size >= PARALLEL_SAMPLES else CHUNKS)
+    closest = np.empty(count, dtype=np.int64)
+    run_ranges(lambda first, last: _closest_merge(best, best_d2, closest, first, last), count, grain=4096)
+    return closest
+
+
+@njit(nogil=True, cache=True)
+def _closest_chunks(samples, site_of, points, best, best_d2, first, last):
+    size = samples.shape[0]
+    step = (size + CHUNKS - 1) // CHUNKS
+    for c in range(first, last):
         for i in range(c * step, min(size, (c + 1) * step)):
             s = site_of[i]
             dx = samples[i, 0] - points[s, 0]
@@ -186,14 +227,16 @@ def closest_in_cell(samples, site_of, points):
             if d2 < best_d2[c, s]:
                 best_d2[c, s] = d2
                 best[c, s] = i
-    closest = np.empty(count, dtype=np.int64)
-    for s in prange(count):
+
+
+@njit(nogil=True, cache=True)
+def _closest_merge(best, best_d2, closest, first, last):
+    for s in range(first, last):
         i, top = best[0, s], best_d2[0, s]
         for c in range(1, CHUNKS):
             if best_d2[c, s] < top:
                 i, top = best[c, s], best_d2[c, s]
         closest[s] = i
-    return closest
 
 
 @njit(nogil=True, cache=True)

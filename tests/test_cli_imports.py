@@ -26,3 +26,31 @@ def test_regpipe_run_imports_nothing_from_the_bench():
     assert "regpipe.cli.run" in found["modules"]
     bench = [m for m in found["modules"] if m == "regpipe.bench" or m.startswith("regpipe.bench.")]
     assert not bench, f"`regpipe run` imported {', '.join(bench)}"
+
+
+# what `import regpipe` and `regpipe --help` leave in sys.modules: none of the heavy libraries a command may need
+LIGHT = """
+import contextlib, io, json, sys
+import regpipe
+after_import = sorted(sys.modules)
+from regpipe.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    try:
+        main(["--help"])
+    except SystemExit:
+        pass
+print(json.dumps({"import": after_import, "help": sorted(sys.modules)}))
+"""
+HEAVY = ("numba", "scipy", "matplotlib", "pluggy", "rich", "plyfile", "laspy", "open3d")
+
+
+def test_import_regpipe_and_the_help_load_no_heavy_library():
+    done = subprocess.run([sys.executable, "-c", LIGHT], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    found = json.loads(done.stdout.splitlines()[-1])
+    for when, modules in found.items():
+        heavy = sorted({m.split(".")[0] for m in modules} & set(HEAVY))
+        assert not heavy, f"{when} loaded {', '.join(heavy)}"
+    done = subprocess.run([sys.executable, "-c", "import regpipe; regpipe.Pipeline; import sys; "
+                           "print('numba' in sys.modules)"], capture_output=True, text=True, timeout=300)
+    assert done.stdout.split() == ["True"], done.stderr  # and a name used is loaded on first use

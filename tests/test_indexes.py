@@ -399,3 +399,23 @@ def test_warm_kdtree_with_tiny_leaves_finds_every_bounded_neighbour(leafsize):
             reference = knn_reference(targets, queries, 1, bound)[0][:, 0]
             np.testing.assert_array_equal(built.query(queries, bound)[0], reference)
             assert_knn(targets, queries, min(3, n), built.query_knn(queries, min(3, n), bound), bound)
+
+
+def test_warm_kdtree_answers_the_same_on_any_number_of_threads():
+    """Its build and queries run by ranges on threads (regpipe.kit.threads): large enough to use them, and every
+    answer bit for bit the one-thread answer, and cKDTree's."""
+    rng = np.random.default_rng(9)
+    targets = rng.normal(size=(60_000, 3))  # past the threaded build's threshold
+    queries = targets[:30_000] + rng.normal(scale=0.01, size=(30_000, 3))
+    answers = {}
+    for workers in (1, 2, 3):
+        built = regpipe.create("index", f"warm-kdtree(workers={workers})").build(targets)
+        distances, rows = built.query(queries, 0.05)
+        hinted = built.query(queries + 0.001, 0.05, hint=rows)
+        knn = built.query_knn(queries[:5000], 8)
+        answers[workers] = (distances, rows, *hinted, *knn)
+    for workers in (2, 3):
+        for mine, alone in zip(answers[workers], answers[1]):
+            np.testing.assert_array_equal(mine, alone)
+    expected, _ = cKDTree(targets).query(queries, distance_upper_bound=0.05)
+    np.testing.assert_array_equal(answers[1][0], expected)

@@ -1,4 +1,4 @@
-"""Ranges of work on threads, for compiled kernels that release the GIL (regpipe's Cython kernels do).
+"""Ranges of work on threads, for compiled kernels that release the GIL (Cython ``nogil``, numba ``nogil=True``).
 
 A kernel that works on rows ``first..last-1`` without the GIL runs in parallel by calling it on disjoint ranges
 from several threads. Python threads that wait on a lock sleep at once, so this pool never spins on cores another
@@ -55,7 +55,7 @@ def run_ranges(kernel: Callable[[int, int], object], total: int, *, workers: int
         if total > 0:
             kernel(0, total)
         return
-    pieces = 4 * threads
+    pieces = min(4 * threads, total)
     ranges = iter([(total * i // pieces, total * (i + 1) // pieces) for i in range(pieces)])
     take = threading.Lock()
 

@@ -29,11 +29,14 @@ _LAZY = {
 
 
 def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'regpipe' has no attribute {name!r}")
     import importlib
+    import importlib.util
 
+    module = _LAZY.get(name)
+    if module is None:  # a submodule (regpipe.io, regpipe.metrics, ...), as an attribute once it is imported
+        if name.startswith("_") or importlib.util.find_spec(f"regpipe.{name}") is None:
+            raise AttributeError(f"module 'regpipe' has no attribute {name!r}")
+        module = f"regpipe.{name}"
     loaded = importlib.import_module(module)
     value = loaded if module == f"regpipe.{name}" else getattr(loaded, name)
     globals()[name] = value  # later lookups skip __getattr__

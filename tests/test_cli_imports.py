@@ -54,3 +54,11 @@ def test_import_regpipe_and_the_help_load_no_heavy_library():
     done = subprocess.run([sys.executable, "-c", "import regpipe; regpipe.Pipeline; import sys; "
                            "print('numba' in sys.modules)"], capture_output=True, text=True, timeout=300)
     assert done.stdout.split() == ["True"], done.stderr  # and a name used is loaded on first use
+
+
+def test_submodules_are_attributes_when_first_used():
+    """Lazy names keep what an eager import gave: regpipe.io, regpipe.metrics, regpipe.kit.warmup as attributes."""
+    program = ("import regpipe; print(regpipe.io.read_cloud.__name__, regpipe.metrics.pose_error.__name__, "
+               "regpipe.kit.warmup.warm_up.__name__, hasattr(regpipe, 'no_such_name'))")
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=300)
+    assert done.stdout.split() == ["read_cloud", "pose_error", "warm_up", "False"], done.stderr

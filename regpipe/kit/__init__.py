@@ -48,11 +48,16 @@ _LAZY = {
 
 
 def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'regpipe.kit' has no attribute {name!r}")
     import importlib
+    import importlib.util
 
+    module = _LAZY.get(name)
+    if module is None:  # a submodule (regpipe.kit.warmup, ...), as an attribute once it is imported
+        if name.startswith("_") or importlib.util.find_spec(f"regpipe.kit.{name}") is None:
+            raise AttributeError(f"module 'regpipe.kit' has no attribute {name!r}")
+        value = importlib.import_module(f"regpipe.kit.{name}")
+        globals()[name] = value
+        return value
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value

@@ -233,11 +233,12 @@ def solve_linearised(
     Raises DegenerateCorrespondences when ``constraints`` (default ``a``: the
     normal equations of what the surfaces pin down) leaves a motion undetermined.
     """
-    eigenvalues, eigenvectors = np.linalg.eigh(a if constraints is None else constraints)
+    pinned = a if constraints is None else constraints
+    eigenvalues = np.linalg.eigvalsh(pinned)  # the eigenvectors only when one is needed: half the time
     if not (np.isfinite(eigenvalues).all() and eigenvalues[-1] > 0):
         raise DegenerateCorrespondences("all correspondences coincide")
     if eigenvalues[0] <= PLANE_CONDITION_TOL * eigenvalues[-1]:
-        free = free_motion(eigenvectors[:, 0], centre)
+        free = free_motion(np.linalg.eigh(pinned)[1][:, 0], centre)
         raise DegenerateCorrespondences(f"the correspondences leave {free} free (the shared surface is a plane, "
                                         "sphere or cylinder there)")
     x = np.linalg.solve(a, b)
@@ -248,9 +249,12 @@ def solve_linearised(
 
 def _rotation_from_vector(vector: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: the rotation by |v| radians about v."""
-    angle = float(np.linalg.norm(vector))
+    x, y, z = (float(v) for v in vector)  # on Python floats: numpy's per-call cost dwarfs nine numbers
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-300:
         return np.eye(3)
-    k = vector / angle
-    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross
+    x, y, z = x / angle, y / angle, z / angle
+    s, c = math.sin(angle), 1.0 - math.cos(angle)  # R = I + sin K + (1 - cos) K^2, K = [k]x
+    return np.array([[1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+                     [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+                     [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)]])

@@ -128,7 +128,21 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer = csv.DictWriter(stream, fieldnames=COLUMNS)
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: "" if row[k] is None else row[k] for k in COLUMNS})
+            writer.writerow({k: _cell(row[k]) for k in COLUMNS})
+
+
+#: Text that a spreadsheet would run as a formula when the file is opened (OWASP's CSV injection list).
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _cell(value):
+    """A CSV cell: empty for None; text that a spreadsheet would take for a formula (a name from a crafted
+    results.jsonl) behind a quote, so it reads as text; numbers as they are."""
+    if value is None:
+        return ""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
 
 
 def _fmt(value, digits=3) -> str:

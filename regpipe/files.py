@@ -8,7 +8,9 @@ one, whole, never a truncated mix.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,11 +25,17 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", *, permissions: int 
     ``permissions`` default to those of the file being replaced, else what a
     plain ``open`` would give under the process's umask (``mkstemp`` would
     leave 0o600).  A link at ``path`` is followed: the file it
-    points to is replaced.  A failure is an OSError naming ``path`` (not the
-    temporary file, nor none, as a full disk's write error would).
+    points to is replaced.  Anything but a regular file there (a device, a
+    named pipe, a socket, a folder) is refused, and left as it is.  A failure
+    is an OSError naming ``path`` (not the temporary file, nor none, as a full
+    disk's write error would).
     """
     named = Path(path)  # what errors name: the path the caller gave
     path = Path(os.path.realpath(named))  # a link is written through, as an in-place write would, not replaced
+    kind = _special_kind(path)
+    if kind is not None:  # renaming over it would replace the device, pipe or socket with a file
+        raise OSError(errno.EINVAL, f"not a regular file ({kind}): only regular files or new paths are written",
+                      str(named))
     if permissions is None:
         try:
             permissions = path.stat().st_mode & 0o7777
@@ -53,6 +61,19 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", *, permissions: int 
         Path(temp).unlink(missing_ok=True)
         raise
     sync_folder(path.parent)
+
+
+_SPECIAL = ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+            (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket"))
+
+
+def _special_kind(path: Path) -> str | None:
+    """What ``path`` is when it exists and is not a regular file; None for a regular file or no file."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    return next((kind for test, kind in _SPECIAL if test(mode)), None)
 
 
 def _naming(exc: OSError, path: Path) -> OSError:

@@ -368,3 +368,27 @@ def test_lloyd_ratio_cannot_get_around_the_point_cap(many_points, ratio, asked):
 def test_lloyd_ratio_at_the_cap_is_allowed():
     sampler = regpipe.create("sampler", "lloyd(ratio=2500.0)")
     assert sampler._count_of_ratio(40_000) == MAX_SAMPLE_POINTS
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device link", "folder"])
+def test_writers_refuse_what_is_not_a_regular_file_and_leave_it(tmp_path, kind, capsys):
+    """--output onto a named pipe, a link to a device, or a folder: one line, exit 2, the node as it was (the
+    rename of a temporary file would have replaced it with a file)."""
+    target = tmp_path / "out.ply"
+    if kind == "fifo":
+        os.mkfifo(target)
+    elif kind == "device link":
+        target.symlink_to("/dev/null")
+    else:
+        target.mkdir()
+    code = main(["sample", "dataset:stanford-bunny", "--sampler", "random(n=100)", "--output", str(target)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert ("directory" if kind == "folder" else "not a regular file") in err and str(target) in err
+    if kind == "fifo":
+        assert target.is_fifo()
+    elif kind == "device link":
+        assert target.is_symlink() and Path("/dev/null").is_char_device()
+    else:
+        assert target.is_dir() and not list(target.iterdir())
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temporary file left behind

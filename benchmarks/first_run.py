@@ -1,6 +1,6 @@
 """A new user's first run: compile (warm-up) seconds of each built-in component, and the first `regpipe run`.
 
-    python benchmarks/first_run.py [--components NAME,...] [--repeats 1]
+    python benchmarks/first_run.py [--components NAME,...] [--repeats 1] [--kernels]
 
 Each measurement is a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new empty folder), as on a
 machine that has never run regpipe: the warm-up of one component (what the pipeline runs before timing it, see
@@ -28,16 +28,32 @@ COMPONENTS = [
 ]
 
 WARM = """
-import json, sys, time
+import collections, json, sys, time
 start = time.perf_counter()
+from numba.core import event
 import regpipe
 from regpipe.kit.warmup import warm_up, watch
+
+kernels, started = collections.defaultdict(float), {}
+
+
+class Kernels(event.Listener):  # seconds per regpipe kernel, nested compilations included (numba's events)
+    def on_start(self, ev):
+        started[id(ev.data["dispatcher"]), str(ev.data["args"])] = time.perf_counter()
+
+    def on_end(self, ev):
+        function = ev.data["dispatcher"].py_func
+        key = (id(ev.data["dispatcher"]), str(ev.data["args"]))
+        kernels[function.__module__ + "." + function.__qualname__] += time.perf_counter() - started.pop(key)
+
+
 kind, spec = sys.argv[1], sys.argv[2]
-registry = regpipe.default_registry()
-component = registry.create(kind, spec)
-with watch() as watched:
+component = regpipe.default_registry().create(kind, spec)
+with watch() as watched, event.install_listener("numba:compile", Kernels()):
     seconds = warm_up(component)
-print(json.dumps({"warm_up_s": seconds, "compiled": watched.compiled, "process_s": time.perf_counter() - start}))
+ours = {name: round(s, 2) for name, s in sorted(kernels.items(), key=lambda kv: -kv[1]) if name.startswith("regpipe")}
+print(json.dumps({"warm_up_s": seconds, "compiled": watched.compiled, "process_s": time.perf_counter() - start,
+                  "kernels": ours}))
 """
 
 FIRST_RUN = ["run", "dataset:stanford-bunny-scans/bun045", "dataset:stanford-bunny-scans/bun000"]
@@ -60,6 +76,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--components", help="comma-separated specs to measure (default: all built-ins)")
     parser.add_argument("--repeats", type=int, default=1, help="cold measurements of each (medians are shown)")
+    parser.add_argument("--kernels", action="store_true",
+                        help="also list each regpipe kernel's cold compile seconds (nested ones included in their caller's)")
     args = parser.parse_args()
     chosen = COMPONENTS if not args.components else [
         (kind, spec) for kind, spec in COMPONENTS if spec.split("(")[0] in args.components.split(",")]
@@ -67,16 +85,18 @@ def main() -> None:
     print("| what | cold (empty cache) s | warm (cache filled) s | kernels compiled |")
     print("|---|---|---|---|")
     for kind, spec in chosen:
-        cold, warm, compiled = [], [], 0
+        cold, warm, compiled, kernels = [], [], 0, {}
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as cache:
                 first = warm_up(kind, spec, cache)
                 second = warm_up(kind, spec, cache)
             cold.append(first["warm_up_s"])
             warm.append(second["warm_up_s"])
-            compiled = first["compiled"]
+            compiled, kernels = first["compiled"], first["kernels"]
         print(f"| {kind} `{spec}` warm-up | {sorted(cold)[len(cold) // 2]:.2f} | {sorted(warm)[len(warm) // 2]:.2f} "
               f"| {compiled} |", flush=True)
+        if args.kernels and kernels:
+            print("|  " + ", ".join(f"{name.rsplit('.', 1)[-1]} {s:.2f}" for name, s in kernels.items()) + " | | | |")
     for label, command in (("`regpipe " + " ".join(FIRST_RUN) + "`", regpipe_cli + FIRST_RUN),
                            ("`import regpipe`", [sys.executable, "-c", "import regpipe"]),
                            ("`regpipe --help`", regpipe_cli + ["--help"]),

@@ -40,14 +40,27 @@ def _preload_libusb() -> None:
         ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
 
 
-@functools.cache
-def o3d():
-    """The ``open3d`` module, imported on first use (it takes seconds), or an ImportError that says what is missing."""
+def _load_libusb() -> None:
+    """:func:`_preload_libusb`, its failure as the ImportError regpipe lists the plugin with."""
     try:
         _preload_libusb()
     except OSError as exc:
         raise ImportError(f"the libusb-1.0 library shipped by libusb-package cannot be loaded ({exc}); "
                           f"{_LIBUSB_FIX}") from exc
+
+
+def _not_loadable(exc: BaseException) -> ImportError:
+    """The ImportError for Open3D's native library failing to load: libusb's fix where that is what is missing."""
+    message = " ".join(str(exc).split())
+    if "libusb" in message:
+        return ImportError(f"Open3D's native library cannot find {LIBUSB} ({message}); {_LIBUSB_FIX}")
+    return ImportError(f"Open3D is installed but cannot be loaded: {type(exc).__name__}: {message}")
+
+
+@functools.cache
+def o3d():
+    """The ``open3d`` module, imported on first use (it takes seconds), or an ImportError that says what is missing."""
+    _load_libusb()
     try:
         import open3d
     except ModuleNotFoundError as exc:
@@ -55,12 +68,8 @@ def o3d():
             raise ImportError(f"Open3D is installed but cannot be imported: {exc}") from exc
         raise ImportError("regpipe-open3d needs Open3D, which is not installed: `pip install open3d`") from exc
     except Exception as exc:  # a native library that does not load, a broken install
-        message = " ".join(str(exc).split())
-        if "libusb" in message:
-            raise ImportError(f"Open3D's native library cannot find {LIBUSB} ({message}); {_LIBUSB_FIX}") from exc
-        raise ImportError(f"Open3D is installed but cannot be loaded: {type(exc).__name__}: {message}") from exc
+        raise _not_loadable(exc) from exc
     return open3d
-
 
 
 def check() -> None:
@@ -77,15 +86,8 @@ def check() -> None:
     if not native:
         o3d()
         return
-    try:
-        _preload_libusb()
-    except OSError as exc:
-        raise ImportError(f"the libusb-1.0 library shipped by libusb-package cannot be loaded ({exc}); "
-                          f"{_LIBUSB_FIX}") from exc
+    _load_libusb()
     try:
         ctypes.CDLL(str(native[0]))
     except OSError as exc:
-        message = " ".join(str(exc).split())
-        if "libusb" in message:
-            raise ImportError(f"Open3D's native library cannot find {LIBUSB} ({message}); {_LIBUSB_FIX}") from exc
-        raise ImportError(f"Open3D is installed but cannot be loaded: OSError: {message}") from exc
+        raise _not_loadable(exc) from exc

@@ -430,6 +430,18 @@ cdef inline void _search(const Tree* t, double qx, double qy, double qz, double 
         node = (node - 1) >> 1
 
 
+cdef int _stacks(int depth, int64_t** stack, double** stack_bound) except -1:
+    """A search's stacks of nodes put aside and their distances (one entry per level, and a spare), or MemoryError;
+    the caller frees both."""
+    stack[0] = <int64_t*>malloc((depth + 2) * sizeof(int64_t))
+    stack_bound[0] = <double*>malloc((depth + 2) * sizeof(double))
+    if stack[0] == NULL or stack_bound[0] == NULL:
+        free(stack[0])
+        free(stack_bound[0])
+        raise MemoryError()
+    return 0
+
+
 cdef class SearchTree:
     """A built tree's arrays, held (and their buffers acquired) once: each query call then passes only its own."""
 
@@ -460,15 +472,12 @@ cdef class SearchTree:
         cdef bint hinted = hint.shape[0] > 0
         # search a hair past the bound, then keep what is within it: a target exactly at the bound counts
         cdef double bound2 = nextafter(bound * bound, INFINITY)
-        cdef int64_t* stack = <int64_t*>malloc((t.depth + 2) * sizeof(int64_t))
-        cdef double* stack_bound = <double*>malloc((t.depth + 2) * sizeof(double))
+        cdef int64_t* stack
+        cdef double* stack_bound
         cdef double best
         cdef int64_t found, j, start
         cdef double distance
-        if stack == NULL or stack_bound == NULL:
-            free(stack)
-            free(stack_bound)
-            raise MemoryError()
+        _stacks(t.depth, &stack, &stack_bound)
         with nogil:
             for j in range(first, last):
                 start = t.leaf_of[hint[j]] if hinted and hint[j] >= 0 else -1
@@ -491,17 +500,14 @@ cdef class SearchTree:
         cdef Tree* t = &self.t
         cdef int k = <int>distances.shape[1]
         cdef double bound2 = nextafter(bound * bound, INFINITY)
-        cdef int64_t* stack = <int64_t*>malloc((t.depth + 2) * sizeof(int64_t))
-        cdef double* stack_bound = <double*>malloc((t.depth + 2) * sizeof(double))
+        cdef int64_t* stack
+        cdef double* stack_bound
         cdef int64_t j
         cdef int i
         cdef double distance
         cdef double* best
         cdef int64_t* found
-        if stack == NULL or stack_bound == NULL:
-            free(stack)
-            free(stack_bound)
-            raise MemoryError()
+        _stacks(t.depth, &stack, &stack_bound)
         with nogil:
             for j in range(first, last):
                 best = &distances[j, 0]

@@ -94,34 +94,26 @@ class WarmKDTreeIndex:
         depth = max(0, math.ceil(math.log2(len(points) / self.leafsize)))
         order, leaf_of, boxes, cells, frames, split_dim, split_value, sorted_points = build_tree(points, depth,
                                                                                                  self.workers)
-        tree = kernels.SearchTree(sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth)
-        return BuiltWarmKDTree(self, len(points), sorted_points, order, leaf_of, boxes, cells, frames, split_dim,
-                               split_value, depth, tree)
+        return BuiltWarmKDTree(self, len(points), kernels.SearchTree(
+            sorted_points, order, leaf_of, boxes, cells, frames, split_dim, split_value, depth))
 
 
 @attrs.frozen(eq=False)
 class BuiltWarmKDTree:
-    """A :class:`WarmKDTreeIndex` built on one target: the complete tree, as the arrays :func:`build_tree` makes."""
+    """A :class:`WarmKDTreeIndex` built on one target: the compiled search over the arrays :func:`build_tree` makes
+    (the target rows in leaf order and their rows, each row's leaf, the nodes' boxes and cells, the leaves' oriented
+    boxes, the split planes)."""
 
     index: WarmKDTreeIndex
     targets: int  # number of target points
-    sorted_points: np.ndarray = attrs.field(repr=False)  # the target rows in leaf order
-    order: np.ndarray = attrs.field(repr=False)  # target row of each sorted point
-    leaf_of: np.ndarray = attrs.field(repr=False)  # leaf of each target row (where hints start)
-    boxes: np.ndarray = attrs.field(repr=False)  # per node: the box of its points
-    cells: np.ndarray = attrs.field(repr=False)  # per node: the box its ancestors' splits cut out
-    frames: np.ndarray = attrs.field(repr=False)  # per leaf: the box along its points' principal axes
-    split_dim: np.ndarray = attrs.field(repr=False)
-    split_value: np.ndarray = attrs.field(repr=False)
-    depth: int = attrs.field(repr=False)  # levels below the root: 2**depth leaves
-    search: object = attrs.field(repr=False)  # the compiled SearchTree over these arrays
+    search: object = attrs.field(repr=False)  # the SearchTree, which holds the arrays
 
     def query(self, points: np.ndarray, max_distance: float | None = None, hint: np.ndarray | None = None):
         """Exact 1-NN of each point; a hint's leaf is where its search starts."""
         queries = check_points(points, "warm-kdtree query")
         bound = check_max_distance(max_distance)
-        hint = check_hint(hint, len(queries), self.targets)
-        hint = _NO_HINT if hint is None else np.ascontiguousarray(hint, dtype=np.int64)
+        hint = check_hint(hint, len(queries), self.targets)  # a C-contiguous int64 array, or None
+        hint = _NO_HINT if hint is None else hint
         distances = np.empty(len(queries))
         indices = np.empty(len(queries), dtype=np.int64)
         search = self.search.query

@@ -1,5 +1,5 @@
 import sys
 
-from regpipe.cli import main
+from regpipe.cli import console
 
-sys.exit(main())
+sys.exit(console())

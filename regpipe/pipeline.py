@@ -12,6 +12,7 @@ from regpipe.cloud import PointCloud
 from regpipe.defaults import DEFAULT_INDEX, DEFAULT_REGISTRAR, DEFAULT_SAMPLER
 from regpipe.errors import InputError, PluginError, one_line
 from regpipe.metrics import PoseError, pose_error
+from regpipe.plugin_calls import GuardedIndex, is_own, run_plugin
 from regpipe.protocols import NeighborIndex, Registrar, Sampler
 from regpipe.registry import Registry, default_registry
 from regpipe.result import RegistrationResult, finite_or_none, json_safe
@@ -200,11 +201,13 @@ class Pipeline:
         t_scale = time.perf_counter()
         coarse, t_coarse = None, t_scale  # the stages' times add up to total_s exactly
         if coarse_stage is not None:
-            coarse = coarse_stage.register(sampled_source, sampled_target, initial, _index_for(coarse_stage, index))
+            coarse = run_plugin("coarse", coarse_stage, coarse_stage.register, sampled_source, sampled_target, initial,
+                                _index_for(coarse_stage, index))
             _check_result(coarse_stage, coarse)
             initial = coarse.transform
             t_coarse = time.perf_counter()
-        result = registrar.register(sampled_source, sampled_target, initial, _index_for(registrar, index))
+        result = run_plugin("registrar", registrar, registrar.register, sampled_source, sampled_target, initial,
+                            _index_for(registrar, index))
         t3 = time.perf_counter()
         _check_result(registrar, result)
         score = _score(result.transform, sampled_source, searched, registrar, scale)
@@ -244,14 +247,15 @@ def _score(transform: RigidTransform, source: PointCloud, index, registrar: Regi
 
 
 def _checked_build(index: NeighborIndex, points: np.ndarray):
-    """The built index; a PluginError naming it when its ``query`` takes no ``hint`` (the protocol says it must)."""
-    built = index.build(points)
+    """The built index (a plugin's under a GuardedIndex); a PluginError naming it when its ``query`` takes no
+    ``hint`` (the protocol says it must)."""
+    built = run_plugin("index", index, index.build, points)
     query = getattr(built, "query", None)
     if not callable(query) or not takes_hint(query):
         raise PluginError(f"index {type(index).__name__} (from {type(index).__module__}) built a "
                           f"{type(built).__name__} whose query takes no `hint`: the NeighborIndex protocol asks for "
                           "query(points, max_distance=None, hint=None) (a hint it may ignore); this is a bug in its plugin")
-    return built
+    return built if is_own(index) else GuardedIndex(built, index)
 
 
 def _index_for(registrar: Registrar, index):
@@ -281,7 +285,7 @@ def _check_result(registrar: Registrar, result: Any) -> None:
 
 
 def _checked_sample(sampler: Sampler, cloud: PointCloud, rng: np.random.Generator, role: str) -> PointCloud:
-    out = sampler.sample(cloud, rng)
+    out = run_plugin(role, sampler, sampler.sample, cloud, rng)
     if not isinstance(out, PointCloud):
         raise PluginError(f"{role} {type(sampler).__name__} returned a {type(out).__name__}, not a PointCloud")
     if not len(out):

@@ -12,23 +12,19 @@ A name two distributions provide is theirs to share: the bare name is then an
 error naming both, and ``DIST:NAME`` picks one (``regpipe:voxel`` is the
 built-in).  Within one distribution a name is given once.
 
-Plugin code (imports, hooks, factories) runs through :func:`_call_plugin`: any
-BaseException it raises, SystemExit included, is the plugin's failure, not the
-end of the command, and what it prints goes to stderr so ``--json`` output
-stays parseable.  Hooks are called one plugin at a time, not through pluggy's
+Plugin code (imports, hooks, factories) runs through
+:func:`regpipe.plugin_calls.call_plugin`: any BaseException it raises,
+SystemExit included, is the plugin's failure, not the end of the command, and
+what it prints goes to stderr so ``--json`` output stays parseable.  Hooks are called one plugin at a time, not through pluggy's
 hook caller, so one plugin's failure cannot hide another's components.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import importlib
 import os
 import re
-import signal
-import sys
-import threading
 from collections.abc import Iterable
 from importlib import metadata
 from typing import Any
@@ -39,6 +35,7 @@ import pluggy
 from regpipe import hookspecs
 from regpipe.component import Component
 from regpipe.errors import PluginError, RegpipeError, SpecError, one_line
+from regpipe.plugin_calls import call_plugin
 from regpipe.protocols import KINDS
 from regpipe.spec import ComponentSpec, parse_spec
 
@@ -140,7 +137,7 @@ class Registry:
 
     def register_plugin(self, plugin: object, name: str) -> None:
         """Register a plugin object directly (no entry point), e.g. from a script."""
-        _, exc = _call_plugin(self.plugin_manager.register, plugin, name=name)  # reads the plugin's attributes
+        _, exc = call_plugin(self.plugin_manager.register, plugin, name=name)  # reads the plugin's attributes
         if exc is not None:
             raise PluginError(f"plugin {name!r} cannot be registered: {one_line(exc, with_type=True)}") from None
         self._origins[name] = Origin()
@@ -151,9 +148,9 @@ class Registry:
         if self.plugin_manager.has_plugin(name):
             return  # loaded already (load_entry_points called twice)
         self._origins[name] = origin
-        plugin, exc = _call_plugin(load)
+        plugin, exc = call_plugin(load)
         if exc is None:
-            _, exc = _call_plugin(self.plugin_manager.register, plugin, name=name)
+            _, exc = call_plugin(self.plugin_manager.register, plugin, name=name)
         if exc is not None:  # any failure of third-party code is reported, not raised
             self._broken(name, one_line(exc, with_type=True))
             if self.plugin_manager.has_plugin(name):
@@ -166,7 +163,7 @@ class Registry:
         for impl in self.plugin_manager.hook.regpipe_components.get_hookimpls():
             if impl.plugin_name != name:
                 continue
-            components, exc = _call_plugin(impl.function)
+            components, exc = call_plugin(impl.function)
             if exc is None and not (
                 isinstance(components, (list, tuple)) and all(isinstance(c, Component) for c in components)
             ):
@@ -208,7 +205,7 @@ class Registry:
             for impl in self.plugin_manager.hook.regpipe_check.get_hookimpls():
                 if impl.plugin_name != plugin:
                     continue
-                _, exc = _call_plugin(impl.function)
+                _, exc = call_plugin(impl.function)
                 if exc is not None:
                     self._checked[plugin] = one_line(exc, with_type=True)
                     self._broken(plugin, self._checked[plugin])
@@ -258,8 +255,10 @@ class Registry:
             raise SpecError(f"{kind} {bare!r} is provided by {listed}; name one: {spellings}")
         known = ", ".join(self.names(kind)) or "none"
         hint = ""
-        if self.broken:
-            hint = f" (broken plugins: {', '.join(b.plugin for b in self.broken)}; see `regpipe plugins`)"
+        if self.broken:  # the component asked for may be one of theirs: say why they are broken
+            reasons = "; ".join(f"{b.plugin}: {_shortened(b.error)}" for b in self.broken[:3])
+            more = f"; {len(self.broken) - 3} more" if len(self.broken) > 3 else ""
+            hint = f" (broken plugins, whose components are missing: {reasons}{more}; see `regpipe plugins`)"
         raise SpecError(f"unknown {kind} {name!r}; known {kind} names: {known}{hint}") from None
 
     def create(self, kind: str, spec: str | dict | ComponentSpec, *, where: str | None = None) -> Any:
@@ -279,7 +278,7 @@ class Registry:
         error = self.check(provided.plugin)
         if error is not None:
             raise PluginError(f"{label} cannot be used: its plugin {provided.plugin!r} is broken ({error})")
-        instance, exc = _call_plugin(component.factory, **values)
+        instance, exc = call_plugin(component.factory, **values)
         if isinstance(exc, (RegpipeError, TypeError, ValueError)):  # the component's own parameter checks
             raise SpecError(f"{prefix}{label}: {exc}") from None
         if exc is not None:
@@ -304,53 +303,9 @@ class Registry:
         )
 
 
-class _SigintWatch:
-    """Notes whether a real SIGINT (the user's Ctrl-C) arrives while plugin code runs.
-
-    The handler in place is kept and called, so Ctrl-C still raises where it
-    did; only the note is added.  Signals reach the main thread alone: in any
-    other thread, or when SIGINT is ignored or left to the OS, nothing is
-    installed and no KeyboardInterrupt can come from the user.
-    """
-
-    def __init__(self) -> None:
-        self.received = False
-        self._previous = None
-
-    def __enter__(self) -> _SigintWatch:
-        if threading.current_thread() is threading.main_thread():
-            previous = signal.getsignal(signal.SIGINT)
-            if callable(previous):
-                self._previous = previous
-                signal.signal(signal.SIGINT, self._note)
-        return self
-
-    def _note(self, signum, frame) -> None:
-        self.received = True
-        self._previous(signum, frame)
-
-    def __exit__(self, *exc_info) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-
-
-def _call_plugin(function, *args, **kwargs) -> tuple[Any, BaseException | None]:
-    """``(function(...), None)``, or ``(None, exc)`` for anything plugin code raised.
-
-    BaseException, not Exception: a plugin's SystemExit or GeneratorExit must
-    not end the command.  The one exception that propagates is the user's
-    Ctrl-C, told apart by a real SIGINT arriving meanwhile; a KeyboardInterrupt
-    raised with no SIGINT is the plugin's own doing and counts as its failure.
-    The plugin's prints go to stderr: stdout may be ``--json`` output.
-    """
-    with _SigintWatch() as watch:
-        try:
-            with contextlib.redirect_stdout(sys.stderr):
-                return function(*args, **kwargs), None
-        except BaseException as exc:
-            if watch.received and isinstance(exc, KeyboardInterrupt):
-                raise
-            return None, exc
+def _shortened(text: str, limit: int = 160) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _dist_name(ep: metadata.EntryPoint) -> str | None:

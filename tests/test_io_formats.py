@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import errno
+import importlib.util
 import os
 import struct
+from pathlib import Path
 
 import laspy
 import lzf
@@ -445,13 +447,127 @@ def test_las_header_promising_far_more_points(tmp_path, grid):
     data = bytearray(path.read_bytes())
     data[247:255] = struct.pack("<Q", 10**12)  # LAS 1.4: the 64-bit point count
     path.write_bytes(bytes(data))
-    assert_error(path, "LAS header promises 1000000000000 points")
+    assert_error(path, "the header promises 1000000000000 points")
 
 
 def test_las_garbage_after_the_signature(tmp_path):
     path = tmp_path / "garbage.las"
     path.write_bytes(b"LASF" + bytes(300))
-    assert_error(path, "cannot read")
+    assert_error(path, "not a readable LAS file: version 0.0")
+
+
+def patched(path: Path, *fields: tuple[int, str, int]) -> Path:
+    """The file with each (offset, struct format, value) field overwritten."""
+    data = bytearray(path.read_bytes())
+    for at, fmt, value in fields:
+        struct.pack_into(fmt, data, at, value)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def laszip_vlr(path: Path) -> int:
+    """Where the LASzip VLR's body starts in a file regpipe wrote (the first VLR)."""
+    header_size = struct.unpack_from("<H", path.read_bytes(), 94)[0]
+    return header_size + 54
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+@pytest.mark.parametrize("count", [2**32 - 1, 1_069_128_089])
+def test_a_vlr_count_the_file_cannot_hold(tmp_path, grid, suffix, count):
+    path = tmp_path / f"vlrs{suffix}"
+    write_cloud(path, grid)
+    patched(path, (100, "<I", count))  # laspy looped reading records that are not there, memory growing
+    assert_error(path, f"the header promises {count} VLRs")
+
+
+def test_a_vlr_longer_than_the_space_before_the_points(tmp_path, grid):
+    path = tmp_path / "vlr.laz"
+    write_cloud(path, grid)
+    assert_error(patched(path, (laszip_vlr(path) - 54 + 20, "<H", 60000)),
+                 "VLR 1 of 1 (60000 bytes) runs past the start of the point data")
+
+
+@pytest.mark.parametrize("field, value, fragment", [
+    ((94, "<H"), 100, "a header size of 100 bytes is less than LAS 1.4's 375"),
+    ((96, "<I"), 2**32 - 1, "the point data starts at byte 4294967295"),
+    ((104, "<B"), 0x8F, "point data format 15"),
+    ((105, "<H"), 12, "a point record of 12 bytes is less than format 6's 30"),
+    ((235, "<Q"), 2**62, "the extended VLRs start at byte 4611686018427387904"),
+], ids=["header-size", "point-offset", "format", "record", "evlr-start"])
+def test_las_header_fields_beyond_the_file(tmp_path, grid, field, value, fragment):
+    path = tmp_path / "liar.las"
+    write_cloud(path, grid)
+    fields = [(*field, value)] + ([(243, "<I", 1)] if field[0] == 235 else [])
+    assert_error(patched(path, *fields), fragment)
+
+
+def test_an_extended_vlr_count_the_file_cannot_hold(tmp_path, grid):
+    path = tmp_path / "evlrs.las"
+    write_cloud(path, grid)
+    size = path.stat().st_size
+    assert_error(patched(path, (235, "<Q", size - 100), (243, "<I", 2**32 - 1)), "4294967295 extended VLRs")
+
+
+@pytest.mark.parametrize("table, fragment", [
+    (2**62, "the LAZ chunk table is at byte 4611686018427387904, outside the file's point data"),
+    (100, "the LAZ chunk table is at byte 100"),
+], ids=["past-the-end", "before-the-points"])
+def test_laz_chunk_table_outside_the_file(tmp_path, grid, table, fragment):
+    path = tmp_path / "chunks.laz"
+    write_cloud(path, grid)
+    point_offset = struct.unpack_from("<I", path.read_bytes(), 96)[0]
+    assert_error(patched(path, (point_offset, "<q", table)), fragment)
+
+
+def test_laz_chunk_table_counting_two_billion_chunks(tmp_path, grid):
+    # the count that made lazrs allocate 31 GB and abort the process
+    path = tmp_path / "chunks.laz"
+    write_cloud(path, grid)
+    data = path.read_bytes()
+    table = struct.unpack_from("<q", data, struct.unpack_from("<I", data, 96)[0])[0]
+    assert_error(patched(path, (table + 4, "<I", 1_977_124_499)), "counts 1977124499 chunks, the point data holds "
+                                                                  "from 1 to 1")
+
+
+def test_laz_of_variable_chunks_without_a_chunk_table(tmp_path, grid):
+    # lazrs panics on these (PDAL publishes one); a file whose writer never wrote its chunk table
+    path = tmp_path / "unfinished.laz"
+    write_cloud(path, grid)
+    point_offset = struct.unpack_from("<I", path.read_bytes(), 96)[0]
+    patched(path, (laszip_vlr(path) + 12, "<I", 0xFFFFFFFF), (point_offset, "<q", -1))
+    assert_error(path, "its LAZ chunks vary in size but the chunk table is missing")
+
+
+@pytest.mark.parametrize("field, value, fragment", [
+    (32, 7, "the LASzip VLR lists 7 items"),
+    (34 + 2, 31, "the LASzip items make up 31-byte points, the header says 30"),
+    (12, 0, "a LASzip chunk size of 0"),
+], ids=["item-count", "item-size", "chunk-size"])
+def test_laszip_vlr_that_does_not_describe_the_points(tmp_path, grid, field, value, fragment):
+    path = tmp_path / "items.laz"
+    write_cloud(path, grid)
+    assert_error(patched(path, (laszip_vlr(path) + field, "<H" if field != 12 else "<I", value)), fragment)
+
+
+def test_a_laz_decoder_crash_is_one_line(tmp_path, grid):
+    # A chunk's first layer claims 2 GB: lazrs's allocation fails under the child's memory limit and the
+    # allocator aborts the child (in-process, this killed the command)
+    path = tmp_path / "crash.laz"
+    write_cloud(path, grid)
+    point_offset = struct.unpack_from("<I", path.read_bytes(), 96)[0]
+    # the first chunk: the first point raw (30 bytes), a u32 point count, then each layer's u32 byte count
+    patched(path, (point_offset + 8 + 30 + 4, "<I", 2**31))
+    assert_error(path, "the LAZ decoder crashed (SIGABRT) on this file, which is corrupt or needs more than its "
+                       "1.0 GB memory budget (memory allocation of 2147483648 bytes failed)")
+
+
+def test_a_rust_panic_in_the_laz_decoder_is_one_line(tmp_path, grid):
+    # lazrs raises pyo3's PanicException, a BaseException, for this corrupt layer size
+    path = tmp_path / "panic.laz"
+    write_cloud(path, grid)
+    point_offset = struct.unpack_from("<I", path.read_bytes(), 96)[0]
+    patched(path, (point_offset + 8 + 70, "<I", 2**32 - 1))
+    assert_error(path, "cannot decode (index out of bounds")
 
 
 def test_las_of_zero_points(tmp_path):
@@ -463,7 +579,8 @@ def test_las_of_zero_points(tmp_path):
 def test_laz_without_lazrs_says_what_to_install(tmp_path, grid, monkeypatch):
     path = tmp_path / "cloud.laz"
     write_cloud(path, grid)
-    monkeypatch.setattr(laspy.LazBackend, "is_available", lambda self: False)
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "lazrs" else find_spec(name, *a))
     assert_error(path, "pip install lazrs")
     with pytest.raises(InputError, match=r"out\.laz: LAZ files need the lazrs backend: pip install lazrs"):
         write_cloud(tmp_path / "out.laz", grid)

@@ -12,15 +12,18 @@ Exit statuses: 0 done; 1 ``run --fail-on-miss`` missed, or an internal error (a 
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import sys
 import threading
 
 from regpipe import runtime
+from regpipe.cli import guards
 from regpipe.cli.parser import UsageError, build_parser
 from regpipe.errors import RegpipeError, one_line
 
-__all__ = ["COMMANDS", "Terminated", "UsageError", "main"]
+__all__ = ["COMMANDS", "Terminated", "UsageError", "console", "main"]
 
 #: Each command's module and function, imported when the command runs: `regpipe --help` imports none of them.
 COMMANDS = {
@@ -46,16 +49,33 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit status."""
     runtime.configure()  # first: before any plugin or numba pool starts an OpenMP runtime (regpipe.runtime)
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        return _main(argv, debug)
+        # --json: stdout is the document alone, whatever plugin code prints (regpipe.cli.guards)
+        with guards.json_stdout() if "--json" in argv else contextlib.nullcontext():
+            return _main(argv, debug)
     finally:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
+
+
+def console() -> int:
+    """The ``regpipe`` command: :func:`main`, then an exit that no thread left running by plugin code can hold up."""
+    status = main()
+    left = guards.leftover_threads()
+    if left:
+        names = ", ".join(repr(t.name) for t in left[:3]) + (", ..." if len(left) > 3 else "")
+        print(f"regpipe: note: {len(left)} thread(s) left running by plugin code ({names}); exiting without "
+              "waiting for them", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 def _main(argv: list[str], debug: bool) -> int:

@@ -2,6 +2,6 @@
 
 import sys
 
-from regpipe.cli import main
+from regpipe.cli import console
 
-sys.exit(main())
+sys.exit(console())

@@ -8,6 +8,7 @@ from typing import Any
 from regpipe import datasets
 from regpipe.cli import tables
 from regpipe.registry import default_registry
+from regpipe.cli.guards import json_output
 
 
 def cmd_plugins(args) -> int:
@@ -38,7 +39,7 @@ def cmd_plugins(args) -> int:
         for b in registry.broken
     ]
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows, indent=2), file=json_output())
         return 0
     console = tables.console()
     components = [r for r in rows if r["status"] == "ok"]
@@ -82,7 +83,7 @@ def cmd_datasets(args) -> int:
         dataset = datasets.get(args.name)
         found = datasets.path(args.name, download=True, progress=not args.json)
         if args.json:
-            print(json.dumps({"name": dataset.name, "path": str(found)}))
+            print(json.dumps({"name": dataset.name, "path": str(found)}), file=json_output())
         else:
             print(f"{dataset.name}: {found}")
         return 0
@@ -99,7 +100,7 @@ def cmd_datasets(args) -> int:
             "downloadable": dataset.download is not None,
         })
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows, indent=2), file=json_output())
         return 0
     tables.show(
         tables.console(), "regpipe datasets",

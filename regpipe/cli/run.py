@@ -26,6 +26,7 @@ from regpipe.pipeline import Pipeline
 from regpipe.spec import ComponentSpec, parse_spec
 from regpipe.record import RunRecord
 from regpipe.transform import RigidTransform, read_published
+from regpipe.cli.guards import json_output
 
 #: A start this far from the answer is beyond a local registrar: the hint names a coarse stage.
 FAR_START_DEG = 30.0
@@ -55,7 +56,7 @@ def cmd_run(args) -> int:
         start = RigidTransform.identity() if initial is None else initial
         record = RunRecord.of(report, thresholds=thresholds, initial_rotation_deg=rotation_error_deg(start, truth))
     if args.json:
-        print(json.dumps(record.to_dict()))
+        print(json.dumps(record.to_dict()), file=json_output())
     else:
         _print_run(record, warmed, wide=args.wide)
         _print_verdict(record, thresholds)

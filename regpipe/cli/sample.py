@@ -9,6 +9,7 @@ from regpipe.cli import clouds
 from regpipe.io import write_cloud
 from regpipe.kit.warmup import warm_up
 from regpipe.registry import default_registry
+from regpipe.cli.guards import json_output
 
 
 def cmd_sample(args) -> int:
@@ -24,7 +25,7 @@ def cmd_sample(args) -> int:
     summary = {"input_points": len(cloud), "output_points": len(out), "elapsed_s": elapsed, "warmup_s": warmup_s,
                "output": str(args.output)}
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps(summary), file=json_output())
     else:
         warm = f" (after {warmup_s:.2f} s of warm-up)" if warmup_s >= 0.01 else ""
         print(f"{len(cloud)} -> {len(out)} points in {elapsed:.3f} s{warm}, written to {args.output}")

@@ -1,4 +1,5 @@
-"""LAS and LAZ (laspy, lazrs for LAZ; both imported only when such a file is read or written).
+"""LAS and LAZ (laspy, lazrs for LAZ; both imported only when such a file is read or written, LAZ decoded in a
+child process).
 
 LAS stores each coordinate as a 32-bit integer X, read as X * scale + offset (scale and offset per axis, doubles in
 the header): coordinates on a decimal grid can be stored exactly, others are quantised.
@@ -6,6 +7,7 @@ the header): coordinates on a decimal grid can be stored exactly, others are qua
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -14,49 +16,47 @@ import numpy as np
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError
 from regpipe.io.common import NORMAL_FIELDS, checked, writing
+from regpipe.io.las_decoder import decode, decode_in_child
+from regpipe.io.las_header import check_header
 
 _INT32 = 2**31 - 1
 _SCALES = [float(f"1e-{k}") for k in range(10)]  # 1, 0.1, ... 1e-9: the exact grids tried, coarse first
 _DEFAULT_SCALE = 1e-6  # finest quantum used for coordinates on no grid (a micrometre, for metres)
-_LAZ_RATIO = 4096  # a LAZ point takes far more than 1/4096 of its record: a larger claim is a lie
+
+
+def _installed(path: Path, compressed: bool) -> None:
+    """laspy (and, for LAZ, its lazrs backend) must be installed; found without importing them."""
+    if importlib.util.find_spec("laspy") is None:
+        raise InputError(f"{path}: LAS and LAZ files need laspy: pip install laspy lazrs")
+    if compressed and importlib.util.find_spec("lazrs") is None:
+        raise InputError(f"{path}: LAZ files need the lazrs backend: pip install lazrs")
 
 
 def _laspy(path: Path, compressed: bool):
-    """laspy (and, for LAZ, its lazrs backend), imported only when a LAS or LAZ file is read or written."""
-    try:
-        import laspy
-    except ImportError:
-        raise InputError(f"{path}: LAS and LAZ files need laspy: pip install laspy lazrs") from None
-    if compressed and not laspy.LazBackend.Lazrs.is_available():
-        raise InputError(f"{path}: LAZ files need the lazrs backend: pip install lazrs")
+    """laspy, imported only when a LAS or LAZ file is written or read in this process."""
+    _installed(path, compressed)
+    import laspy
+
     return laspy
 
 
 def read_las(path: Path) -> PointCloud:
-    """x y z (and normals from extra dimensions normal_x normal_y normal_z) of a LAS or LAZ file."""
-    laspy = _laspy(path, path.suffix.lower() == ".laz")
+    """x y z (and normals from extra dimensions normal_x normal_y normal_z) of a LAS or LAZ file.
+
+    The header is checked against the file's size first (las_header); LAZ is decoded in a child process under a
+    memory limit (las_decoder), as its native decoder can abort the process on a corrupt file.
+    """
+    _installed(path, path.suffix.lower() == ".laz")
     with open(path, "rb") as stream:
         if stream.read(4) != b"LASF":
             raise InputError(f"{path}: not a LAS file (it does not start with 'LASF')")
-    with laspy.open(path) as reader:
-        header = reader.header
-        if header.are_points_compressed:
-            _laspy(path, True)  # a LAZ file named .las: lazrs is needed all the same
-        count, record = header.point_count, header.point_format.size
-        body = path.stat().st_size - header.offset_to_point_data
-        ratio = _LAZ_RATIO if header.are_points_compressed else 1
-        if count * record > ratio * max(body, 0):
-            raise InputError(f"{path}: LAS header promises {count} points ({count * record} bytes), the file holds "
-                             f"{max(body, 0)} bytes of point data")
-        las = reader.read()
-    if len(las.points) != count:
-        raise InputError(f"{path}: LAS header promises {count} points, the file holds {len(las.points)}")
-    points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
-    extra = set(las.point_format.extra_dimension_names)
-    normals = None
-    if all(n in extra for n in NORMAL_FIELDS):
-        normals = np.column_stack([np.asarray(las[n], dtype=np.float64) for n in NORMAL_FIELDS])
-    return checked(path, points, normals, None)
+        layout = check_header(path, stream, os.fstat(stream.fileno()).st_size)
+    if layout.compressed:
+        _installed(path, True)  # a LAZ file named .las: lazrs is needed all the same
+        table = decode_in_child(path, layout.decoded_bytes)
+    else:
+        table = decode(path)
+    return checked(path, table[:, :3], table[:, 3:6] if table.shape[1] == 6 else None, None)
 
 
 def _axis(path: Path, values: np.ndarray, scale: float | None) -> tuple[float, float, np.ndarray]:

@@ -16,6 +16,7 @@ import inspect
 import numpy as np
 
 from regpipe.errors import InputError, PluginError
+from regpipe.plugin_calls import GuardedIndex, described
 
 
 def check_points(points: np.ndarray, what: str) -> np.ndarray:
@@ -76,14 +77,18 @@ def nearest(index, points: np.ndarray, max_distance: float | None = None, hint: 
     """``index.query(points, max_distance, hint=hint)``, its answer checked: (distances, C-contiguous int64 rows).
 
     A PluginError names the index when the answer has the wrong shapes or
-    dtypes.  Rows outside [-1, targets) are the caller's to catch (it knows
-    the target count; the built-in ICP does so in its single pass).
+    dtypes, or breaks the bound (a finite distance past ``max_distance``, a miss
+    that is not (inf, -1)): an index that ignored the bound would otherwise
+    change results unseen.  Rows outside [-1, targets) are the caller's to
+    catch (it knows the target count; the built-in ICP does so in its single
+    pass).
     """
     distances, rows = index.query(points, max_distance, hint=hint)
-    return checked_answer(index, distances, rows, len(points))
+    return checked_answer(index, distances, rows, len(points), max_distance)
 
 
-def checked_answer(index, distances, rows, queries: int) -> tuple[np.ndarray, np.ndarray]:
+def checked_answer(index, distances, rows, queries: int,
+                   max_distance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """An index's answer to ``queries`` points as (float64, int64) arrays, or a PluginError naming the index."""
     name = index_name(index)
     distances, rows = np.asarray(distances), np.asarray(rows)
@@ -92,12 +97,22 @@ def checked_answer(index, distances, rows, queries: int) -> tuple[np.ndarray, np
                           f"{distances.shape} and {rows.shape}")
     if rows.dtype.kind not in "iu" or distances.dtype.kind != "f":
         raise PluginError(f"index {name} returned dtypes {distances.dtype} and {rows.dtype}, not float and int")
-    return (np.ascontiguousarray(distances, dtype=np.float64), np.ascontiguousarray(rows, dtype=np.int64))
+    distances = np.ascontiguousarray(distances, dtype=np.float64)
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    bound = np.inf if max_distance is None else max_distance
+    missed = ~(distances <= bound) | (rows == -1)  # past the bound, inf, NaN, or said to be a miss
+    if missed.any() and not (np.isposinf(distances[missed]).all() and (rows[missed] == -1).all()):
+        at = int(np.flatnonzero(missed & ~(np.isposinf(distances) & (rows == -1)))[0])
+        raise PluginError(f"index {name} answered query {at} with (distance {float(distances[at])!r}, row {rows[at]}) "
+                          f"under max_distance {max_distance!r}: past the bound, or for a miss, the protocol asks "
+                          "for (inf, -1); this is a bug in its plugin")
+    return distances, rows
 
 
 def index_name(index) -> str:
-    """The class name of a built index, for messages."""
-    return type(index).__name__
+    """The class name of a built index, for messages; with its distribution for a plugin's (the pipeline guards
+    those)."""
+    return described(index.inner) if isinstance(index, GuardedIndex) else type(index).__name__
 
 
 def takes_hint(query) -> bool:

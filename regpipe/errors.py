@@ -34,3 +34,10 @@ def one_line(exc: BaseException, *, with_type: bool = False) -> str:
     if with_type:
         return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
     return text or type(exc).__name__
+
+
+def reason(exc: BaseException) -> str:
+    """What went wrong, on one line, for "cannot read (...)": the message, behind its type where the message alone
+    says little (a ``KeyError(11)`` reads ``KeyError: 11``, not ``11``)."""
+    text = one_line(exc)
+    return text if len(text) > 3 and not text.strip("'\"").isdigit() else one_line(exc, with_type=True)

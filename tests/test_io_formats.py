@@ -601,3 +601,29 @@ def test_a_failed_write_leaves_the_old_file(tmp_path, monkeypatch, grid, suffix)
     with pytest.raises(InputError, match=rf"cloud\{suffix}: cannot write \(No space left on device\)"):
         write_cloud(path, PointCloud(grid.points[:5]))
     assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+FILLED_DISK = """
+import resource, signal, sys
+import numpy as np
+from regpipe import InputError, PointCloud, write_cloud
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # past the limit, a write fails with EFBIG instead of a signal
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+try:
+    write_cloud(sys.argv[1], PointCloud(np.random.default_rng(0).normal(size=(20000, 3))))
+except InputError as exc:
+    print(exc)
+"""
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_a_disk_that_fills_while_lazrs_compresses_is_said_as_for_las(tmp_path, suffix):
+    # a file-size limit fails the writes past 4 kB as a full disk would: through lazrs's own writes that came
+    # back as "LazrsError: Failed to call write" (an internal error, exit 1)
+    import subprocess
+    import sys
+
+    path = tmp_path / f"cloud{suffix}"
+    done = subprocess.run([sys.executable, "-c", FILLED_DISK, str(path)], capture_output=True, text=True, timeout=120)
+    assert done.stdout == f"{path}: cannot write (File too large)\n", (done.stdout, done.stderr)
+    assert not list(tmp_path.iterdir())

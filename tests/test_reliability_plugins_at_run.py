@@ -128,6 +128,8 @@ def test_cli_plugins_misbehaving_at_run_time(clouds):
     cases["thread"] = ["run", *clouds, "--registrar", "run-thread", "--json"]
     cases["unbounded"] = ["run", *clouds, "--index", "run-unbounded", "--registrar", "icp"]
     cases["defaults"] = ["run", *clouds, "--json"]
+    cases["warns"] = ["run", *clouds, "--registrar", "run-warns", "--json"]
+    cases["warns-debug"] = ["--debug", "run", *clouds, "--registrar", "run-warns", "--json"]
     start = time.perf_counter()
     done = run_all({name: cli(*args, env=env) for name, args in cases.items()}, timeout=120)
     assert time.perf_counter() - start < 100  # the thread left sleeping for an hour held nothing up
@@ -135,12 +137,15 @@ def test_cli_plugins_misbehaving_at_run_time(clouds):
         assert "raised" in error_line(done[name]) and "plugin code may not end the process" in error_line(done[name])
     assert error_line(done["run-nan-matrix"]).startswith("registrar NanMatrix (regpipe_hostile): transform:")
     assert "past the bound" in error_line(done["unbounded"])
-    for name in ("prints", "thread", "defaults"):
+    for name in ("prints", "thread", "defaults", "warns", "warns-debug"):
         assert done[name].returncode == 0, done[name].stderr
         assert json.loads(done[name].stdout)["status"] == "ok"  # stdout is the document alone
     assert "hello from the plugin's print" in done["prints"].stderr
     assert "hello from the plugin's fd 1" in done["prints"].stderr
     assert "1 thread(s) left running by plugin code ('plugin-sleeper')" in done["thread"].stderr
+    assert "warning" not in done["warns"].stderr.lower()  # other libraries' warnings: the debug output's
+    assert ("regpipe: debug: UserWarning (misbehave_at_run.py:" in done["warns-debug"].stderr
+            and "a library's warning, on two lines\n" in done["warns-debug"].stderr)
 
 
 def test_json_stdout_moves_fd_1_and_restores_it(tmp_path, capsys):

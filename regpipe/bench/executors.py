@@ -45,6 +45,9 @@ def _worker(conn, warm: str, threads: int) -> None:
     # the next. Then say how long that took, and: each task's JSON in, its record's JSON out, until the pipe closes.
     runtime.configure()  # before numba's pool and any plugin's OpenMP start (inherited from the parent, else set)
     import signal
+    import warnings
+
+    warnings.simplefilter("ignore")  # other libraries' warnings, as in the command (regpipe.cli.guards)
 
     import numba
 

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         # --json: stdout is the document alone, whatever plugin code prints (regpipe.cli.guards)
-        with guards.json_stdout() if "--json" in argv else contextlib.nullcontext():
+        with guards.json_stdout() if "--json" in argv else contextlib.nullcontext(), guards.debug_warnings(debug):
             return _main(argv, debug)
     finally:
         if threading.current_thread() is threading.main_thread():

@@ -1,4 +1,5 @@
-"""What plugin code may leave in a command: text on stdout under ``--json``, threads that keep the process alive.
+"""What plugin code may leave in a command: text on stdout under ``--json``, threads that keep the process alive,
+other libraries' warnings.
 
 - Under ``--json``, stdout is the JSON document alone. While the command runs, Python's ``sys.stdout`` and file
   descriptor 1 both point at stderr, so a plugin's ``print()`` or ``os.write(1, ...)`` lands there; the command
@@ -6,6 +7,9 @@
 - A thread plugin code started and left running (not a daemon) would keep the process from exiting after the
   command is done: :func:`leftover_threads` finds them, and the ``regpipe`` command then exits without waiting,
   saying so on stderr.
+- Warnings raised by other libraries (numba on an old TBB, matplotlib on odd data) are not regpipe's to show: under
+  :func:`debug_warnings` they go to the debug output (stderr, with ``--debug``) and nowhere otherwise; regpipe
+  itself says what matters in its own one-line messages.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import io
 import os
 import sys
 import threading
+import warnings
 from collections.abc import Iterator
 from typing import TextIO
 
@@ -71,3 +76,19 @@ def _pool_worker(thread: threading.Thread) -> bool:
     # concurrent.futures' workers leave at interpreter exit once their queue says so
     target = getattr(thread, "_target", None)
     return getattr(target, "__module__", "").startswith("concurrent.futures")
+
+
+@contextlib.contextmanager
+def debug_warnings(debug: bool) -> Iterator[None]:
+    """While inside, every warning is shown as one ``regpipe: debug: ...`` line on stderr with ``debug``, else
+    dropped."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        if debug:
+            where = os.path.basename(filename)
+            print(f"regpipe: debug: {category.__name__} ({where}:{lineno}): {' '.join(str(message).split())}",
+                  file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")  # each distinct warning once
+        warnings.showwarning = show
+        yield

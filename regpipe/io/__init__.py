@@ -16,7 +16,7 @@ from pathlib import Path
 import attrs
 
 from regpipe.cloud import PointCloud
-from regpipe.errors import InputError, one_line
+from regpipe.errors import InputError, reason
 from regpipe.io import kitti, las, npy, pcd, ply, text, vtk
 from regpipe.io.common import MAX_LINE
 from regpipe.io.las import write_las
@@ -98,7 +98,7 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
     except PermissionError:
         raise InputError(f"{path}: permission denied") from None
     except Exception as exc:  # any parser failure on a bad file is the file's fault
-        raise InputError(f"{path}: cannot read ({one_line(exc)})") from None
+        raise InputError(f"{path}: cannot read ({reason(exc)})") from None
 
 
 def write_cloud(path: str | os.PathLike, cloud: PointCloud) -> None:

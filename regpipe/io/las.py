@@ -8,6 +8,7 @@ the header): coordinates on a decimal grid can be stored exactly, others are qua
 from __future__ import annotations
 
 import importlib.util
+import io
 import os
 from pathlib import Path
 
@@ -109,6 +110,13 @@ def write_las(path: str | os.PathLike, cloud: PointCloud, *, scale: float | None
         las.add_extra_dims([laspy.ExtraBytesParams(name=n, type=np.float64) for n in NORMAL_FIELDS])
         for j, name in enumerate(NORMAL_FIELDS):
             las[name] = cloud.normals[:, j]
+    if not compressed:
+        with writing(path) as stream:
+            las.write(stream)
+        return
+    # lazrs compresses into memory first: writing through it, a full disk came back as "LazrsError: Failed to
+    # call write", the OSError lost; the bytes are then written as any other file's
+    buffer = io.BytesIO()
+    las.write(buffer, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
     with writing(path) as stream:
-        las.write(stream, do_compress=compressed,
-                  laz_backend=laspy.LazBackend.Lazrs if compressed else None)
+        stream.write(buffer.getbuffer())

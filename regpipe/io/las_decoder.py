@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regpipe.errors import InputError, one_line
+from regpipe.errors import InputError, reason
 from regpipe.io.common import NORMAL_FIELDS
 
 #: Address space a decoding child may use beyond what it holds after starting, besides its points: laspy,
@@ -28,12 +28,6 @@ BASE_BUDGET = 1 << 30
 #: ... and per byte of decoded point records: the records, then x y z (and normals) as float64 columns.
 BUDGET_PER_BYTE = 6
 _REFUSED = 3  # the child's exit status for a file it could not decode; its message is on stderr
-
-
-def _reason(exc: BaseException) -> str:
-    """A decoder's message on one line, behind its type where the message alone says little (``11``)."""
-    text = one_line(exc)
-    return text if len(text) > 3 and not text.isdigit() else one_line(exc, with_type=True)
 
 
 def decode(path: Path) -> np.ndarray:
@@ -48,7 +42,7 @@ def decode(path: Path) -> np.ndarray:
     except (KeyboardInterrupt, SystemExit):
         raise
     except BaseException as exc:  # lazrs reports a corrupt stream as a Rust panic: a BaseException
-        raise InputError(f"{path}: cannot decode ({_reason(exc)})") from None
+        raise InputError(f"{path}: cannot decode ({reason(exc)})") from None
     if len(las.points) != count:
         raise InputError(f"{path}: LAS header promises {count} points, the file holds {len(las.points)}")
     columns = [np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]

@@ -8,6 +8,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 
 import numpy as np
 
@@ -73,6 +74,13 @@ class Divides(_Registrar):
         return 1 / 0
 
 
+class Warns(_Registrar):
+    """Warns as third-party libraries do (numba on an old TBB, matplotlib on odd data)."""
+
+    def act(self):
+        warnings.warn("a library's warning, on two\nlines", UserWarning)
+
+
 class _Unbounded:
     """A k-d tree that answers with the nearest point however far: it ignores max_distance."""
 
@@ -93,7 +101,7 @@ class UnboundedIndex:
 
 REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit": GeneratorExits,
               "run-interrupt": Interrupts, "run-prints": Prints, "run-thread": LeavesAThread,
-              "run-nan-matrix": NanMatrix, "run-divides": Divides}
+              "run-nan-matrix": NanMatrix, "run-divides": Divides, "run-warns": Warns}
 
 
 @regpipe.hookimpl

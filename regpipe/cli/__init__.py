@@ -110,11 +110,14 @@ def _main(argv: list[str], debug: bool) -> int:
         return 2
     except Exception as exc:
         if debug:
+            if getattr(exc, "trace", None):  # where a child process raised it (regpipe.cli.child.ChildBug)
+                print(exc.trace, file=sys.stderr, end="")
             raise
         return _internal_error(exc)
 
 
 def _internal_error(exc: BaseException) -> int:
-    print(f"regpipe: internal error: {type(exc).__name__}: {one_line(exc)} "
+    kind = getattr(exc, "kind", type(exc).__name__)
+    print(f"regpipe: internal error: {kind}: {one_line(exc)} "
           "(rerun with --debug for the traceback)", file=sys.stderr)
     return 1

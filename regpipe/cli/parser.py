@@ -7,6 +7,7 @@ Nothing here imports regpipe.bench up front: `regpipe run` loads none of it.  Th
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from regpipe.errors import RegpipeError
@@ -37,6 +38,17 @@ def count(minimum: int):
         return value
 
     return parse
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, a number > 0, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected seconds, a finite number > 0, got {text!r}")
+    return value
 
 
 def time_limit(text: str) -> float:
@@ -143,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
                      metavar="FRACTION",
                      help="with ground truth: success needs a translation error below this fraction of the target's "
                           f"diagonal (default: {SUCCESS_TRANSLATION_REL:g}, as bench.success)")
+    run.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                     help="stop the run after S seconds (warm-up included), exit status 2; the run then goes to a "
+                          "child process, as it does whenever a part is a plugin's (so that a crash of native code "
+                          "is one line, not a dead command)")
     run.add_argument("--fail-on-miss", action="store_true",
                      help="exit with status 1 when the estimate misses the thresholds (needs ground truth)")
     run.add_argument("--json", action="store_true",

@@ -15,7 +15,7 @@ import attrs
 import numpy as np
 
 from regpipe import datasets
-from regpipe.cli import clouds, tables
+from regpipe.cli import child, clouds, tables
 from regpipe.cli.parser import UsageError
 from regpipe.io import write_cloud
 from regpipe.kit import warmup
@@ -45,8 +45,13 @@ def cmd_run(args) -> int:
         raise UsageError("--fail-on-miss needs ground truth: --ground-truth FILE, or two datasets whose poses are "
                          "known (dataset:stanford-bunny-scans/...)")
     # stderr, so that --json's stdout stays the record: a line when numba starts compiling, one when that is done
-    with warmup.watch(_say_compiling, label=_warmup_label(pipeline), on_warmed=_say_compiled) as warmed:
-        report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
+    if args.time_limit is not None or child.plugin_parts(pipeline):  # native code may crash: not this process
+        report, warmed = child.run_in_child(pipeline, source, target, initial=initial, ground_truth=truth,
+                                            seed=args.seed, label=_warmup_label(pipeline), on_compiling=_say_compiling,
+                                            on_warmed=_say_compiled, time_limit_s=args.time_limit)
+    else:
+        with warmup.watch(_say_compiling, label=_warmup_label(pipeline), on_warmed=_say_compiled) as warmed:
+            report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)
     if args.output:
         write_cloud(args.output, source.transformed(report.result.transform))
     thresholds = (args.success_rotation_deg, args.success_translation_rel)

@@ -36,10 +36,25 @@ MAX_VOXEL_INDEX = 2.0**20 - 2
 #: Voxels each cloud needs at least that have 3 others within the normal radius: KISS-Matcher computes a normal
 #: and a feature only at such points, and crashes the process (a segmentation fault) when hardly any have one.
 MIN_FEATURE_POINTS = 10
+#: Smallest parameters KISS-Matcher survives, found by trying (the Bunny's scans 45 -> 0 and libpointmatcher's
+#: scans 1 -> 0): a feature radius of 0.25 voxels, a linearity threshold of 0.01, noise bounds of 1e-50 voxels
+#: crash the process (SIGSEGV, SIGSEGV, SIGABRT on "noise_bound != 0"); these bounds keep a margin.
+MIN_FPFH_R_GAIN = 1.0  # a feature radius of at least one voxel
+MIN_THR_LINEARITY = 0.1
+MIN_NOISE_BOUND_GAIN = 1e-3  # a thousandth of a voxel
+
+
+def _at_least(bound: float):
+    def check(instance, attribute, value) -> None:
+        if value < bound:
+            raise ValueError(f"parameter {attribute.name!r} must be >= {bound:g} (smaller values crash KISS-Matcher), "
+                             f"got {value!r}")
+    return check
 
 
 def _at_most_robin_gain(instance, attribute, value) -> None:
     positive(instance, attribute, value)
+    _at_least(MIN_NOISE_BOUND_GAIN)(instance, attribute, value)
     if value > instance.robin_noise_bound_gain:
         raise ValueError(f"parameter {attribute.name!r} must be <= robin_noise_bound_gain "
                          f"({instance.robin_noise_bound_gain!r}), got {value!r}")
@@ -66,8 +81,8 @@ class KissMatcher:
         metadata={"doc": "Quatro's rotation solver instead of GNC-TLS: for motions mostly about the z axis"},
     )
     thr_linearity: float = attrs.field(
-        default=1.0, validator=open_unit_interval,
-        metadata={"doc": "drop keypoints whose neighbourhood is more linear than this (1.0: keep all)"},
+        default=1.0, validator=[open_unit_interval, _at_least(MIN_THR_LINEARITY)],
+        metadata={"doc": "drop keypoints whose neighbourhood is more linear than this (1.0: keep all; at least 0.1)"},
     )
     num_max_corr: int = attrs.field(
         default=5000, validator=[at_least_one, attrs.validators.le(C_INT_MAX)],
@@ -77,10 +92,12 @@ class KissMatcher:
         default=3.0, validator=positive, metadata={"doc": "normal radius, in voxels"}
     )
     fpfh_r_gain: float = attrs.field(
-        default=5.0, validator=positive, metadata={"doc": "Faster-PFH feature radius, in voxels"}
+        default=5.0, validator=[positive, _at_least(MIN_FPFH_R_GAIN)],
+        metadata={"doc": "Faster-PFH feature radius, in voxels (at least 1)"}
     )
     robin_noise_bound_gain: float = attrs.field(
-        default=1.0, validator=positive, metadata={"doc": "noise bound of ROBIN's pruning, in voxels"}
+        default=1.0, validator=[positive, _at_least(MIN_NOISE_BOUND_GAIN)],
+        metadata={"doc": "noise bound of ROBIN's pruning, in voxels (at least 1e-3)"}
     )
     solver_noise_bound_gain: float = attrs.field(
         default=0.75, validator=_at_most_robin_gain,

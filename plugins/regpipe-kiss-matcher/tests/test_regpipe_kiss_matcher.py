@@ -77,6 +77,30 @@ def test_parameters_are_checked():
         regpipe.create("registrar", "kiss-matcher(num_max_corr=0)")
 
 
+@pytest.mark.parametrize("params", ["thr_linearity=0.01", "fpfh_r_gain=1e-300", "fpfh_r_gain=0.25",
+                                    "robin_noise_bound_gain=1e-50, solver_noise_bound_gain=1e-50",
+                                    "solver_noise_bound_gain=1e-50"])
+def test_parameters_that_crash_kiss_matcher_are_refused(params):
+    # each of these crashed the process (SIGSEGV or SIGABRT) on the Bunny though the old validators accepted it
+    with pytest.raises(SpecError, match=r"must be >= [0-9e.-]+ \(smaller values crash KISS-Matcher\)"):
+        regpipe.create("registrar", f"kiss-matcher({params})")
+
+
+@pytest.mark.parametrize("params", ["thr_linearity=0.1", "fpfh_r_gain=1.0",
+                                    "robin_noise_bound_gain=1e-3, solver_noise_bound_gain=1e-3"])
+def test_the_smallest_accepted_parameters_run(params):
+    # in a child: were a bound too low, the crash must not take the test session with it
+    import subprocess
+    import sys
+
+    code = ("import regpipe; from regpipe import datasets, Pipeline; "
+            "s, t = (datasets.load(f'stanford-bunny-scans/{n}') for n in ('bun045', 'bun000')); "
+            f"print(Pipeline(registrar='kiss-matcher({params})').run(s, t).result.stop_reason)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, (done.returncode, done.stderr[-500:])
+    assert done.stdout.strip() in ("solved", "no-solution", "too-few-points")
+
+
 def test_a_target_that_spans_no_space_is_an_input_error():
     same = PointCloud(np.ones((40, 3)))
     with pytest.raises(InputError, match="spans no space"):

@@ -45,23 +45,31 @@ def _count_inliers(src, dst, rotation, translation, squared_threshold):
     return count
 
 
+#: Point checks (samples x correspondences) of one call of the RANSAC kernel: about 20-50 ms. Between calls the
+#: interpreter runs, so Ctrl-C and SIGTERM stop even a run of 2^62 iterations within a second.
+BATCH_WORK = 20_000_000
+_ITERATION, _NEEDED, _BEST, _HYPOTHESES = range(4)  # the kernel's state, carried from one batch to the next
+
+
 @njit(cache=True)
-def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
-    """(best rotation, translation, inlier count, iterations, valid hypotheses) of seeded 3-point RANSAC."""
-    np.random.seed(seed)
+def _ransac(src, dst, threshold, edge_ratio, confidence, seed, state, best_r, best_t, until):
+    """Seeded 3-point RANSAC from the iteration ``state`` holds to ``until`` (or fewer, when confidence is reached):
+    ``state`` (iteration, iterations needed, best inlier count, valid hypotheses) and the best rotation and
+    translation are updated in place.  The generator is seeded at iteration 0 and carries on after that, so a
+    run in batches draws the samples a run in one call would."""
+    if state[_ITERATION] == 0:
+        np.random.seed(seed)
     n = src.shape[0]
     squared = threshold * threshold
-    best_r, best_t, best = np.zeros((3, 3)), np.zeros(3), 0
-    for c in range(3):
-        best_r[c, c] = 1.0
+    best = state[_BEST]
     a = np.empty((3, 3))
     b = np.empty((3, 3))
     idx = np.empty(3, np.int64)
-    needed = max_iterations
-    iteration = 0
-    hypotheses = 0
+    needed = state[_NEEDED]
+    iteration = state[_ITERATION]
+    hypotheses = state[_HYPOTHESES]
     log_miss = math.log(1.0 - confidence)
-    while iteration < needed:
+    while iteration < min(needed, until):
         iteration += 1
         idx[0] = np.random.randint(n)
         idx[1] = np.random.randint(n - 1)
@@ -104,7 +112,9 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
         hypotheses += 1
         count = _count_inliers(src, dst, rotation, translation, squared)
         if count > best:
-            best, best_r, best_t = count, rotation, translation
+            best = count
+            best_r[:, :] = rotation
+            best_t[:] = translation
             ratio = count / n
             hit = ratio * ratio * ratio
             if hit >= 1.0:
@@ -113,7 +123,7 @@ def _ransac(src, dst, threshold, edge_ratio, max_iterations, confidence, seed):
                 estimate = log_miss / math.log(1.0 - hit)
                 if estimate < needed:
                     needed = max(iteration, int(math.ceil(estimate)))
-    return best_r, best_t, best, iteration, hypotheses
+    state[_ITERATION], state[_NEEDED], state[_BEST], state[_HYPOTHESES] = iteration, needed, best, hypotheses
 
 
 def _numba_seed(seed: int) -> int:
@@ -140,9 +150,15 @@ class FPFHRansac(CoarseRegistrar):
     seed: int = attrs.field(default=0, validator=seed_value, metadata={"doc": "random seed of the sampling"})
 
     def estimate(self, src, dst, threshold):
-        rotation, translation, best, iterations, hypotheses = _ransac(
-            np.ascontiguousarray(src), np.ascontiguousarray(dst), float(threshold), float(self.edge_length_ratio),
-            int(self.max_iterations), float(self.confidence), _numba_seed(self.seed))
+        src, dst = np.ascontiguousarray(src), np.ascontiguousarray(dst)
+        state = np.array([0, self.max_iterations, 0, 0], dtype=np.int64)
+        rotation, translation = np.eye(3), np.zeros(3)
+        batch = max(1, BATCH_WORK // max(len(src), 1))
+        seed = _numba_seed(self.seed)
+        while state[_ITERATION] < state[_NEEDED]:  # back in Python between batches: signals are handled here
+            _ransac(src, dst, float(threshold), float(self.edge_length_ratio), float(self.confidence), seed, state,
+                    rotation, translation, min(int(state[_ITERATION]) + batch, int(state[_NEEDED])))
+        iterations, best, hypotheses = (int(state[k]) for k in (_ITERATION, _BEST, _HYPOTHESES))
         if best == 0:
             raise DegenerateCorrespondences(f"no sample of {iterations} passed the edge-length and distance checks")
         inliers = np.sum((src @ rotation.T + translation - dst) ** 2, axis=1) < threshold * threshold

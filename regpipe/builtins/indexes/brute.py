@@ -30,6 +30,9 @@ from regpipe.kit.warmup import exercise_index
 
 #: Queries per block: the kernel's inner loop runs over one block, vectorised.
 QUERY_BLOCK = 64
+#: Most query-target pairs one kernel call compares (well under a second): between calls the interpreter runs,
+#: so Ctrl-C and SIGTERM stop a query of the Dragon against itself within a second.
+BATCH_PAIRS = 1 << 30
 #: Targets per tile: the granularity at which the winning tile is remembered.
 TILE = 2048
 
@@ -210,8 +213,8 @@ class BuiltBruteForce:
         threads = numba.get_num_threads()
         n_splits = int(min(n_tiles, max(1, -(-4 * threads // max(1, -(-m // QUERY_BLOCK))))))
         per_query = 8 * (3 + 2 * n_splits)  # transposed query + best value and tile per split
-        batch = int(self.index.memory_mib * 2**20 // per_query) // QUERY_BLOCK * QUERY_BLOCK
-        batch = max(QUERY_BLOCK, batch)
+        batch = int(min(self.index.memory_mib * 2**20 // per_query, BATCH_PAIRS // self.targets))
+        batch = max(QUERY_BLOCK, batch // QUERY_BLOCK * QUERY_BLOCK)
         for start in range(0, m, batch):
             chunk = queries[start : start + batch]
             padded = -(-len(chunk) // QUERY_BLOCK) * QUERY_BLOCK
@@ -238,7 +241,8 @@ class BuiltBruteForce:
         rows = np.empty((m, k), dtype=np.int64)
         bound2 = np.nextafter(bound * bound, np.inf)  # a hair past the bound, then mark_misses: at the bound counts
         # the transposed queries are the scratch memory_mib bounds (the kernel's own is a tile per running block)
-        batch = max(QUERY_BLOCK, int(self.index.memory_mib * 2**20 // 24) // QUERY_BLOCK * QUERY_BLOCK)
+        batch = int(min(self.index.memory_mib * 2**20 // 24, BATCH_PAIRS // self.targets))
+        batch = max(QUERY_BLOCK, batch // QUERY_BLOCK * QUERY_BLOCK)
         for start in range(0, m, batch):
             chunk = queries[start : start + batch]
             padded = -(-len(chunk) // QUERY_BLOCK) * QUERY_BLOCK

@@ -81,6 +81,22 @@ class Warns(_Registrar):
         warnings.warn("a library's warning, on two\nlines", UserWarning)
 
 
+class Segfaults(_Registrar):
+    """Native code that dereferences a null pointer, as a crashing adapter's library would."""
+
+    def act(self):
+        import ctypes
+
+        ctypes.string_at(0)
+
+
+class Aborts(_Registrar):
+    """Native code that fails an assertion (KISS-Matcher's "noise_bound != 0" did this)."""
+
+    def act(self):
+        os.abort()
+
+
 class _Unbounded:
     """A k-d tree that answers with the nearest point however far: it ignores max_distance."""
 
@@ -101,7 +117,8 @@ class UnboundedIndex:
 
 REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit": GeneratorExits,
               "run-interrupt": Interrupts, "run-prints": Prints, "run-thread": LeavesAThread,
-              "run-nan-matrix": NanMatrix, "run-divides": Divides, "run-warns": Warns}
+              "run-nan-matrix": NanMatrix, "run-divides": Divides, "run-warns": Warns,
+              "run-segfault": Segfaults, "run-abort": Aborts}
 
 
 @regpipe.hookimpl

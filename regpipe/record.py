@@ -9,7 +9,7 @@ One frozen attrs type defines every key, once:
 - checked when made: every field has a validator, so a record that exists is a valid one;
 - written once, by :meth:`RunRecord.to_dict` (``regpipe run --json``, each line of results.jsonl);
 - read back once, by :meth:`RunRecord.from_dict`, which names the first bad key
-  (``history[0].rotation_error_deg must be a number or null, got []``) and reads records of earlier versions:
+  (``history[0].rotation_error_deg must be an angle of 0 to 180 degrees or null, got []``) and reads records of earlier versions:
   a key added since (``transform``, ``fingerprint``, ``recall``, ``correspondence_rmse``, ``fitness_bound``,
   ``chosen``, ``timings.scale_s``, history
   ``correspondences``, ``timings.warmup_s``) reads as null; a key it does not know is left out.
@@ -27,9 +27,11 @@ from typing import TYPE_CHECKING, Any
 
 import attr
 import attrs
+import numpy as np
 
 from regpipe.errors import InputError
 from regpipe.result import finite_or_none
+from regpipe.transform import RigidTransform
 
 from regpipe.pipeline import RunReport, Timings
 
@@ -85,7 +87,11 @@ def _is_count(value) -> bool:
 STRING = Kind(lambda v: isinstance(v, str), "a string")
 COUNT = Kind(_is_count, "an integer >= 0")
 NUMBER = Kind(_is_finite_number, "a number")
-SECONDS = Kind(lambda v: _is_finite_number(v) and v >= 0, "a number >= 0")
+#: Longest time a record may hold: about 30 years; beyond is no measurement (and axes of 1e308 s overflow)
+MAX_SECONDS = 1e9
+SECONDS = Kind(lambda v: _is_finite_number(v) and 0 <= v <= MAX_SECONDS, "a number of seconds from 0 to 1e9")
+#: A rotation error: no rotation is further than 180 degrees from another (a hair over, for round-off)
+ANGLE = Kind(lambda v: _is_finite_number(v) and 0 <= v <= 180 + 1e-9, "an angle of 0 to 180 degrees")
 BOOL = Kind(lambda v: isinstance(v, bool), "true or false")
 STATUS = Kind(lambda v: v in STATUSES, "one of " + ", ".join(STATUSES))
 
@@ -118,7 +124,7 @@ class HistoryRow:
     rmse: float | None = _number()
     fitness: float | None = _number()
     correspondences: int | None = _value(COUNT)
-    rotation_error_deg: float | None = _number("always")
+    rotation_error_deg: float | None = _number("always", kind=ANGLE)
     translation_error: float | None = _number()
     translation_error_rel: float | None = _number("always")
 
@@ -171,7 +177,17 @@ def _matrix(value):
     return tuple(map(tuple, value)) if _is_matrix(value) else value
 
 
-MATRIX = Kind(_is_matrix, "a 4 x 4 array of numbers")
+def _is_rigid(value) -> bool:
+    if not _is_matrix(value):
+        return False
+    try:
+        RigidTransform(np.array(value, dtype=np.float64))
+    except InputError:
+        return False
+    return True
+
+
+MATRIX = Kind(_is_rigid, "a rigid 4 x 4 transform (an orthonormal rotation block, a last row of 0 0 0 1)")
 
 
 @attrs.frozen(kw_only=True)
@@ -179,7 +195,7 @@ class CoarseStage:
     """A coarse stage's estimate (where the fine registrar started) and its errors; null errors without ground truth."""
 
     transform: tuple[tuple[float, ...], ...] | None = _value(MATRIX, converter=_matrix)
-    rotation_error_deg: float | None = _number()
+    rotation_error_deg: float | None = _number(kind=ANGLE)
     translation_error: float | None = _number()
     translation_error_rel: float | None = _number()
     converged: bool | None = _value(BOOL)
@@ -245,9 +261,9 @@ class RunRecord:
     error: str | None = _value(STRING)
     success: bool | None = _value(BOOL, "task")
     recall: bool | None = _value(BOOL)  # regpipe.metrics.RecallCriterion.met; null: no criterion or no ground truth
-    initial_rotation_deg: float | None = _number()
+    initial_rotation_deg: float | None = _number(kind=ANGLE)
     overlap: float | None = _number()  # the fraction of the source its target sees (regpipe.metrics.overlap)
-    rotation_error_deg: float | None = _number("ok")
+    rotation_error_deg: float | None = _number("ok", kind=ANGLE)
     translation_error: float | None = _number()
     translation_error_rel: float | None = _number("ok")
     correspondence_rmse: float | None = _number()  # regpipe.metrics.correspondence_rmse; null: no information matrix

@@ -178,18 +178,29 @@ MALFORMED = [
     (lambda r: edited(r, history=[1, 2]), "history[0] must be an object, got 1"),
     (lambda r: edited(r, history=[{"iteration": 0}]), "history[0]: no key 'elapsed_s'"),
     (lambda r: edited(r, history=[{**r["history"][0], "rotation_error_deg": []}]),
-     "history[0].rotation_error_deg must be a number or null, got []"),
-    (lambda r: edited(r, rotation_error_deg="abc"), 'rotation_error_deg must be a number or null, got "abc"'),
+     "history[0].rotation_error_deg must be an angle of 0 to 180 degrees or null, got []"),
+    (lambda r: edited(r, rotation_error_deg="abc"),
+     'rotation_error_deg must be an angle of 0 to 180 degrees or null, got "abc"'),
     (lambda r: edited(r, iterations=10 ** 400), "iterations must be a number or null, got 1000000000"),
     (lambda r: "[1, 2]", "expected an object, got [1, 2]"),
 ]
+
+
+def skipped_line(done) -> str:
+    """The report's one warning: a line of results.jsonl it left out (the report itself is written, exit 0)."""
+    assert done.returncode == 0, (done.returncode, done.stderr)
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    return lines[0]
 
 
 @pytest.mark.parametrize("make, problem", MALFORMED)
 def test_report_names_the_line_of_a_malformed_record(tmp_path, good_record, make, problem, run_main):
     (tmp_path / "results.jsonl").write_text(json.dumps(good_record) + "\n" + make(good_record) + "\n")
     done = run_main("report", str(tmp_path))
-    assert error_line(done).startswith(f"regpipe: error: {tmp_path}/results.jsonl:2: not a task record ({problem}")
+    assert skipped_line(done).startswith(f"regpipe: warning: skipped {tmp_path}/results.jsonl:2: not a task record "
+                                         f"({problem}")
+    assert (tmp_path / "report.html").exists()
 
 
 def test_malformed_records_are_input_errors_of_the_reader(tmp_path, good_record):
@@ -221,21 +232,22 @@ def test_an_undecodable_config_copy_does_not_stop_the_report(tmp_path):
 def test_undecodable_bytes(tmp_path, run_main):
     (tmp_path / "results.jsonl").write_bytes(b"\xff\xfe\n")
     done = run_main("report", str(tmp_path))
-    assert error_line(done) == (f"regpipe: error: {tmp_path}/results.jsonl:1: not UTF-8 text "
-                                "(invalid start byte at byte 0)")
+    assert skipped_line(done) == (f"regpipe: warning: skipped {tmp_path}/results.jsonl:1: not UTF-8 text "
+                                  "(invalid start byte at byte 0)")
 
 
 def test_nan_and_infinity_are_not_json(tmp_path, good_record, run_main):
     (tmp_path / "results.jsonl").write_text(json.dumps({**good_record, "fitness": math.nan}) + "\n")
     done = run_main("report", str(tmp_path))
-    assert error_line(done) == (f"regpipe: error: {tmp_path}/results.jsonl:1: not a JSON record "
-                                "(NaN is not JSON; records hold null for a non-finite number)")
+    assert skipped_line(done) == (f"regpipe: warning: skipped {tmp_path}/results.jsonl:1: not a JSON record "
+                                  "(NaN is not JSON; records hold null for a non-finite number)")
 
 
 def test_deeply_nested_json(tmp_path, run_main):
     (tmp_path / "results.jsonl").write_text("[" * 100_000 + "\n")
     done = run_main("report", str(tmp_path))
-    assert error_line(done) == f"regpipe: error: {tmp_path}/results.jsonl:1: not a JSON record (nested too deeply)"
+    assert skipped_line(done) == (f"regpipe: warning: skipped {tmp_path}/results.jsonl:1: not a JSON record "
+                                  "(nested too deeply)")
 
 
 def test_garbage_lines_and_torn_tails_behave_as_before(tmp_path, good_record, run_main):
@@ -247,7 +259,7 @@ def test_garbage_lines_and_torn_tails_behave_as_before(tmp_path, good_record, ru
     assert results_file.read(path) == [RunRecord.from_dict(good_record)]
     path.write_text(whole + "garbage\n")
     done = run_main("report", str(tmp_path))
-    assert error_line(done).startswith(f"regpipe: error: {path}:2: not a JSON record (Expecting value")
+    assert skipped_line(done).startswith(f"regpipe: warning: skipped {path}:2: not a JSON record (Expecting value")
 
 
 def test_bench_stops_at_a_malformed_record_and_keeps_the_file(tmp_path, good_record, cloud_file, run_main):

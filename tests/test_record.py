@@ -87,8 +87,9 @@ def test_run_json_and_bench_records_have_the_same_keys(clouds, pipeline, task_re
     (lambda: RunRecord(problem=1), "problem must be a string or null, got 1"),
     (lambda: RunRecord(status="done"), 'status must be one of ok, timeout, error, got "done"'),
     (lambda: RunRecord(trial=-1), "trial must be an integer >= 0 or null, got -1"),
-    (lambda: RunRecord(rotation_error_deg="1"), 'rotation_error_deg must be a number or null, got "1"'),
-    (lambda: RunRecord(transform=[[1, 0], [0, 1]]), "transform must be a 4 x 4 array of numbers or null"),
+    (lambda: RunRecord(rotation_error_deg="1"), 'rotation_error_deg must be an angle of 0 to 180 degrees or null, '
+                                                'got "1"'),
+    (lambda: RunRecord(transform=[[1, 0], [0, 1]]), "transform must be a rigid 4 x 4 transform"),
     (lambda: RunRecord(history=[{"elapsed_s": 0}]), "history must be a tuple of HistoryRow"),
     (lambda: HistoryRow(correspondences=2.5), "correspondences must be an integer >= 0 or null, got 2.5"),
 ])
@@ -109,7 +110,8 @@ def test_the_pipelines_timings_refuse_what_is_not_seconds():
     (lambda r: {**r, "fitness": "high"}, 'fitness must be a number or null, got "high"'),
     (lambda r: {**r, "source_points": -3}, "source_points must be an integer >= 0 or null, got -3"),
     (lambda r: {**r, "problem": None}, "problem must be a string, got null"),
-    (lambda r: {**r, "timings": {**r["timings"], "total_s": -1}}, "timings.total_s must be a number >= 0 or null"),
+    (lambda r: {**r, "timings": {**r["timings"], "total_s": -1}}, "timings.total_s must be a number of seconds from 0 to 1e9 "
+                                                                            "or null"),
     (lambda r: {**r, "history": [{**r["history"][0], "correspondences": "many"}]},
      'history[0].correspondences must be an integer >= 0 or null, got "many"'),
     (lambda r: {**r, "history": [{**r["history"][0], "iteration": True}]},

@@ -216,7 +216,13 @@ def _time_limit(value) -> str | None:
     return _positive(value) or (None if value <= MAX_TIME_LIMIT_S else f"must be at most {MAX_TIME_LIMIT_S:g} s")
 
 
+#: Longest problem or pipeline name: names head tables and name the report's files.
+MAX_NAME_LENGTH = 100
+
+
 def _name(value: str) -> str | None:
+    if len(value) > MAX_NAME_LENGTH:
+        return f"at most {MAX_NAME_LENGTH} characters (this one has {len(value)})"
     return None if value and all(c.isalnum() or c in "-_./" for c in value) else "use letters, digits and - _ . /"
 
 

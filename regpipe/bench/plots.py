@@ -7,6 +7,7 @@ missing, says why in ``missing`` (pipeline -> reason) for the caption.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 
@@ -52,8 +53,18 @@ def _plain_log(axis) -> None:
     axis.set_minor_formatter(FuncFormatter(minor))
 
 
+#: Longest slug: file names stay far below the 255 bytes filesystems allow, whatever the problem's name.
+SLUG_LENGTH = 80
+
+
 def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "problem"
+    """A file-name-safe form of ``text``, unique to it: where flattening characters ("a/b" and "a_b", "bünny" and
+    "bänny") or cutting a long name could make two names one, a hash of the name is appended."""
+    flat = re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_.") or "problem"
+    if flat == text and len(text) <= SLUG_LENGTH:
+        return flat
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()[:10]
+    return f"{flat[:SLUG_LENGTH - 11].rstrip('_.')}-{digest}"
 
 
 #: The target's colour in the aligned-cloud pictures: a grey no pipeline's colour is (colours leaves greys out).

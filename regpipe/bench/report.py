@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import html
-import math
 from pathlib import Path
 
 import attrs
@@ -36,15 +35,22 @@ class Figure:
     caption: str
 
 
-def build_report(out: Path) -> list[dict]:
+#: Most problems given figures of their own (convergence, aligned clouds) and a 3-D view.
+MAX_PICTURED = 12
+
+
+def build_report(out: Path, skipped: list[str] | None = None) -> list[dict]:
     """Write summary.csv, the PNGs and report.html into ``out``; returns the summary rows.
 
-    Records of earlier versions read too (regpipe/record.py): docs/paper/*/results.jsonl are such.
+    Records of earlier versions read too (regpipe/record.py): docs/paper/*/results.jsonl are such.  A line that is
+    not a valid task record (edited by hand, from a broken plugin) is left out, and said as ``path:line: why``
+    in ``skipped`` (where given) and on the page.
     """
     path = out / results.RESULTS
     if not path.exists():
         raise InputError(f"{out}: no {results.RESULTS} here; run `regpipe bench CONFIG --out {out}` first")
-    records = results.read(path)
+    skipped = [] if skipped is None else skipped
+    records = results.read(path, skipped)
     thresholds = (SUCCESS_ROTATION_DEG, SUCCESS_TRANSLATION_REL)  # without a config that still parses
     config_text, config = "", None
     runs = results.read_runs(out / results.RUNS)  # informs only: an odd line is skipped with a note, never fatal
@@ -66,7 +72,7 @@ def build_report(out: Path) -> list[dict]:
 
     # where runs' section starts: right after the figures; it remakes the clouds as _aligned does
     page = _page(rows, records, best, figures, config_text, thresholds, palette,
-                 view3d.section(records, best, figures, config, _problem_of) + _runs_section(runs), rule)
+                 view3d.section(records, best, figures, config, _problem_of, problems=pictured(records)) + _runs_section(runs), rule, skipped)
     write_bytes_atomically(out / "report.html", page.encode("utf-8"))  # a failed write leaves the old page
     return rows
 
@@ -97,14 +103,17 @@ def _figures(records: list[RunRecord], rows, best, out: Path, thresholds, palett
                                       "per pipeline, labelled with its median final rotation error. Upper left is "
                                       "better; the dashed line joins the pipelines that no other is both as "
                                       "successful as and faster than (the Pareto front); the others are grey."))
-    for problem in sorted({r.problem for r in records}):
+    by_problem: dict[str, list[RunRecord]] = {}
+    for record in records:
+        by_problem.setdefault(record.problem, []).append(record)
+    for problem in pictured(records):
         missing: dict[str, str] = {}
-        path = plots.convergence(records, problem, out, thresholds, palette, missing)
+        path = plots.convergence(by_problem[problem], problem, out, thresholds, palette, missing)
         notes = "".join(f" No line for {pipeline}: {reason}." for pipeline, reason in sorted(missing.items()))
         figures.append(Figure(path, f"{problem}: how the fine registrar's error falls, against registration time "
                                     f"(left) and iteration (right); median over the trials, band between the "
                                     f"quartiles; the dashed line is the success threshold.{notes}"))
-        picture = _aligned(records, problem, best.get(problem), out, palette, config)
+        picture = _aligned(by_problem[problem], problem, best.get(problem), out, palette, config)
         if picture:
             figures.append(picture)
     for path, caption in (
@@ -120,6 +129,20 @@ def _figures(records: list[RunRecord], rows, best, out: Path, thresholds, palett
         if path:
             figures.append(Figure(path, caption))
     return figures
+
+
+def pictured(records: list[RunRecord]) -> list[str]:
+    """The problems that get figures and a 3-D view: the first :data:`MAX_PICTURED` by name (the tables and
+    summary.csv hold every problem; a page of 2,000 problems' pictures would take minutes and be unreadable)."""
+    return sorted({r.problem for r in records})[:MAX_PICTURED]
+
+
+def _pictured_note(records: list[RunRecord]) -> str:
+    problems = len({r.problem for r in records})
+    if problems <= MAX_PICTURED:
+        return ""
+    return (f"<p>Figures per problem and the 3-D views: the first {MAX_PICTURED} of the {problems} problems by name; "
+            "the tables and summary.csv hold them all.</p>")
 
 
 def _aligned(records: list[RunRecord], problem: str, row: dict | None, out: Path, palette, config) -> Figure | None:
@@ -349,6 +372,16 @@ def _figure(figure: Figure) -> str:
             f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")
 
 
+def _skipped_note(skipped: list[str], shown: int = 10) -> str:
+    """The lines of results.jsonl left out of the report, and why (the first few)."""
+    if not skipped:
+        return ""
+    items = "".join(f"<li><code>{html.escape(line)}</code></li>" for line in skipped[:shown])
+    more = f"<li>and {len(skipped) - shown} more</li>" if len(skipped) > shown else ""
+    return (f'<p id="skipped"><b>{len(skipped)} line{"s" if len(skipped) > 1 else ""} of {results.RESULTS} left '
+            f"out:</b> not valid task records.</p><ul>{items}{more}</ul>")
+
+
 def _recall_note(records: list[RunRecord]) -> str:
     """What recall is, where the page shows it (a problem whose benchmark has a criterion); nothing otherwise."""
     problems = sorted(judged(records))
@@ -391,7 +424,8 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 
 
 def _page(rows: list[dict], records: list[RunRecord], best: dict[str, dict], figures: list[Figure],
-          config_text: str, thresholds, palette, runs: str = "", rule: RankingRule | None = None) -> str:
+          config_text: str, thresholds, palette, runs: str = "", rule: RankingRule | None = None,
+          skipped: list[str] = ()) -> str:
     rule = rule or RankingRule.for_threshold(thresholds[0])
     count = len(records)
     problems = len({r["problem"] for r in rows})
@@ -422,7 +456,7 @@ the final estimate against ground truth).</p>
 <p id="ranking"><b>Ranking, in every table, "best" and "won" here:</b> {html.escape(rule.describe())} Time to
 success: the time until the estimate first met both thresholds, end to end (sampling, index, coarse stage and the
 fine registrar's iterations up to that point; a registrar that reports no per-iteration history counts its whole
-time); the total time beside it is over the same successful trials.</p>{_recall_note(records)}
+time); the total time beside it is over the same successful trials.</p>{_skipped_note(skipped)}{_recall_note(records)}
 <h2 id="pipelines">Pipelines over all problems</h2>
 <div class="scroll">{_overall(records, best, palette, rule)}</div>
 <h2 id="best">Best pipeline per problem</h2>
@@ -433,7 +467,7 @@ time); the total time beside it is over the same successful trials.</p>{_recall_
 registration time at which an iteration first met both thresholds (registrars that report per-iteration history).
 Click a column to sort.</p>
 <div class="scroll">{_table(rows, best)}</div>
-<h2 id="figures">Figures</h2>{"".join(_figure(f) for f in rest)}
+<h2 id="figures">Figures</h2>{_pictured_note(records)}{"".join(_figure(f) for f in rest)}
 {runs}
 {config}
 <script>{_SORT_SCRIPT}</script>

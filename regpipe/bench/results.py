@@ -74,20 +74,21 @@ def _whole(tail: bytes) -> bool:
     return _record(tail)[1] is None
 
 
-def read(path: Path) -> list[RunRecord]:
-    """One record per task; a line that is not one is an InputError naming ``path:line`` (the user must look).
+def read(path: Path, skipped: list[str] | None = None) -> list[RunRecord]:
+    """One record per task; a line that is not one is an InputError naming ``path:line`` (the user must look),
+    or, given a ``skipped`` list, is left out and said there (``path:line: why``: the report goes on without it).
 
     A task recorded twice (an errored task run again, a folder from before --retry-failed, or
     edited by hand) counts once: its last line wins, as it is the latest run of that task.
     """
     regular_file(path)  # a missing file holds no records; a FIFO or a device is refused
     latest: dict[Key, RunRecord] = {}
-    for _, record in _entries(path):
+    for _, record in _entries(path, skipped):
         latest[record.key] = record
     return list(latest.values())
 
 
-def _entries(path: Path) -> Iterator[tuple[bytes, RunRecord]]:
+def _entries(path: Path, skipped: list[str] | None = None) -> Iterator[tuple[bytes, RunRecord]]:
     """(line as written, record) for every finished line of ``path``."""
     if not path.exists():
         return
@@ -96,8 +97,11 @@ def _entries(path: Path) -> Iterator[tuple[bytes, RunRecord]]:
             if not raw.endswith(b"\n") and not _whole(raw):
                 break  # an unterminated tail cut short: not a finished task
             record, why = _record(raw)
-            if why:
+            if why and skipped is None:
                 raise InputError(f"{path}:{number}: {why}")
+            if why:
+                skipped.append(f"{path}:{number}: {why}")
+                continue
             yield raw, record
 
 

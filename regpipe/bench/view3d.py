@@ -46,13 +46,19 @@ def _finished(record: RunRecord) -> bool:
     return record.status == "ok" and record.transform is not None and record.rotation_error_deg is not None
 
 
-def choose(records: list[RunRecord], best: dict[str, dict]) -> dict[str, list[tuple[str, RunRecord]]]:
-    """Per problem with a finished trial: [("best", record), ("worst", record)]; one entry ("best and worst") when
-    they are the same trial, only "worst" when the best pipeline finished no trial.  Ties go to the lower trial
-    number, then the pipeline's name."""
+def choose(records: list[RunRecord], best: dict[str, dict],
+           problems: Sequence[str] | None = None) -> dict[str, list[tuple[str, RunRecord]]]:
+    """Per problem with a finished trial (of ``problems``, default all): [("best", record), ("worst", record)];
+    one entry ("best and worst") when they are the same trial, only "worst" when the best pipeline finished no
+    trial.  Ties go to the lower trial number, then the pipeline's name."""
     chosen: dict[str, list[tuple[str, RunRecord]]] = {}
-    for problem in sorted({r.problem for r in records if r.problem is not None}):
-        finished = [r for r in records if r.problem == problem and _finished(r)]
+    by_problem: dict[str, list[RunRecord]] = {}
+    for record in records:
+        if record.problem is not None and _finished(record):
+            by_problem.setdefault(record.problem, []).append(record)
+    wanted = sorted({r.problem for r in records if r.problem is not None}) if problems is None else problems
+    for problem in wanted:
+        finished = by_problem.get(problem, [])
         if not finished:
             continue
         row = best.get(problem)
@@ -190,7 +196,7 @@ def _library() -> str:
 
 
 def section(records: list[RunRecord], best: dict[str, dict], figures: Sequence, config, problem_of,
-            count: int = POINTS) -> str:
+            count: int = POINTS, problems: Sequence[str] | None = None) -> str:
     """The page's "3-D view" section (with the library and glue, once), or "" without a config that still parses or
     any finished trial.  ``best``: report.best_pipelines; ``figures``: the page's (report.Figure: a problem's still
     picture is the one whose file is aligned_<problem>.png); ``problem_of``: report._problem_of."""
@@ -198,7 +204,7 @@ def section(records: list[RunRecord], best: dict[str, dict], figures: Sequence, 
         return ""
     stills = {f.path.stem for f in figures}
     boxes = []
-    for problem, trials in choose(records, best).items():
+    for problem, trials in choose(records, best, problems).items():
         data = problem_data(problem, trials, config, problem_of, count)
         if data is not None:
             still = f"aligned_{slug(problem)}"

@@ -5,6 +5,8 @@ regpipe.bench is imported inside these commands only, so the other commands neve
 
 from __future__ import annotations
 
+import sys
+
 from regpipe.cli import tables
 from regpipe.cli.parser import UsageError
 
@@ -30,7 +32,7 @@ def cmd_bench(args) -> int:
     else:
         executor = LocalExecutor(args.workers, config.time_limit_s)
     counts = run_bench(config, args.out, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
-    rows = build_report(args.out)
+    rows = _report(build_report, args.out)
     console = tables.console()
     tables.show_bench(console, rows, wide=args.wide)
     retried = f"{counts['retried']} retried, " if args.retry_failed or counts["retried"] else ""
@@ -42,6 +44,17 @@ def cmd_bench(args) -> int:
         f"results in {args.out}/results.jsonl, summary.csv, report.html, runs.jsonl"
     )
     return _verdict(counts["error"], args.out)
+
+
+def _report(build_report, folder, shown: int = 5) -> list[dict]:
+    """build_report, saying on stderr which lines of results.jsonl it left out (the first few)."""
+    skipped: list[str] = []
+    rows = build_report(folder, skipped)
+    for line in skipped[:shown]:
+        print(f"regpipe: warning: skipped {line}", file=sys.stderr)
+    if len(skipped) > shown:
+        print(f"regpipe: warning: skipped {len(skipped) - shown} more lines (report.html lists them)", file=sys.stderr)
+    return rows
 
 
 def _verdict(errors: int, out) -> int:
@@ -61,7 +74,7 @@ def _verdict(errors: int, out) -> int:
 def cmd_report(args) -> int:
     from regpipe.bench.report import build_report
 
-    rows = build_report(args.dir)
+    rows = _report(build_report, args.dir)
     tables.show_bench(tables.console(), rows, wide=args.wide)
     print(f"wrote {args.dir}/summary.csv, report.html and the PNGs")
     return 0

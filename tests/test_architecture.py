@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "regpipe"
 
 LAYERS = [  # (layer, module prefixes); the longest matching prefix decides a module's layer
     ("core", ["regpipe.errors", "regpipe.files", "regpipe.transform", "regpipe.cloud", "regpipe.result",
-              "regpipe.spec", "regpipe.metrics", "regpipe.runtime", "regpipe.defaults"]),
+              "regpipe.spec", "regpipe.metrics", "regpipe.runtime", "regpipe.defaults", "regpipe.memory"]),
     ("data", ["regpipe.io", "regpipe.datasets"]),
     ("plugin machinery", ["regpipe.protocols", "regpipe.hookspecs", "regpipe.component", "regpipe.registry",
                           "regpipe.plugin_calls"]),

@@ -604,7 +604,9 @@ def test_a_sweep_over_every_real_type(scene, sequence, eth, user_pair, tmp_path)
         png.unlink()
     from regpipe.bench.report import build_report
 
+    from regpipe.bench.plots import slug
+
     build_report(out)
-    assert sorted(p.name for p in out.glob("aligned_*.png")) == [
-        "aligned_3dm_0-1.png", "aligned_3dm_1-2.png", "aligned_eth_0.png", "aligned_eth_1.png",
-        "aligned_kitti_0-2.png", "aligned_pair.png"]
+    names = ("3dm/0-1", "3dm/1-2", "eth/0", "eth/1", "kitti/0-2", "pair")  # "/" flattened: a hash keeps them apart
+    assert sorted(p.name for p in out.glob("aligned_*.png")) == sorted(f"aligned_{slug(n)}.png" for n in names)
+    assert slug("3dm/0-1").startswith("3dm_0-1-") and slug("pair") == "pair"

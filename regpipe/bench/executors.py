@@ -7,6 +7,7 @@ boundaries as JSON text, never as pickles.
 
 from __future__ import annotations
 
+import itertools
 import json
 import multiprocessing
 import os
@@ -26,6 +27,9 @@ OnResult = Callable[[dict], None]
 #: ``warming``: the workers are still warming up (compiling) after it.
 OnNote = Callable[[str, bool], None]
 
+
+#: Dask tasks submitted ahead per worker: enough to keep each busy, few enough that memory stays bounded.
+IN_FLIGHT_PER_WORKER = 4
 
 #: How long a worker may take to start: imports, then compiling every pipeline of the sweep on a cold cache.
 START_TIMEOUT_S = 1800.0
@@ -166,17 +170,25 @@ class LocalExecutor:
         self.warmup_s = 0.0
         self.on_note: OnNote | None = None  # set by the runner: where the lines about the warm-up go
 
-    def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
-        pending = deque(payloads)
+    def map(self, payloads: Iterable[dict], on_result: OnResult, pipelines: list[dict] | None = None) -> None:
+        """Run every payload; ``pipelines`` (what :func:`pipelines_of` gives) lets the payloads be a stream, taken
+        a few at a time: memory stays bounded whatever the task count.  Without it they are listed first."""
+        if pipelines is None:
+            payloads = list(payloads)
+            pipelines = pipelines_of(payloads)
+        source = iter(payloads)
+        pending = deque(itertools.islice(source, self.workers))  # a worker a task, and the rest as slots free up
         if not pending:
             return
         context = multiprocessing.get_context("spawn")  # no fork: worker threads of numpy/numba stay sane
-        warm = json.dumps(pipelines_of(pending))
+        warm = json.dumps(pipelines)
         self._notes = _WarmupNotes(self.on_note)
-        slots = [_Slot(context, warm, self.threads, self._notes) for _ in range(min(self.workers, len(pending)))]
+        slots = [_Slot(context, warm, self.threads, self._notes) for _ in range(len(pending))]
         try:
             while True:
                 for slot in slots:
+                    if not pending:
+                        pending.extend(itertools.islice(source, 1))
                     if slot.payload is None and pending:
                         slot.give(pending.popleft())
                 busy = [s for s in slots if s.payload is not None]
@@ -196,6 +208,7 @@ class LocalExecutor:
                             record = failed_record(slot.payload, "error", f"worker process died (exit code {code})",
                                                    time.perf_counter() - slot.started)
                             slot.stop()
+                            pending.extend(itertools.islice(source, 1) if not pending else ())
                             slots[i] = slot = self._replace(context, slot, record, on_result, warm, bool(pending))
                             continue
                         slot.payload = None
@@ -205,6 +218,7 @@ class LocalExecutor:
                                                time.perf_counter() - slot.started)
                         slot.process.kill()
                         slot.stop()
+                        pending.extend(itertools.islice(source, 1) if not pending else ())
                         slots[i] = self._replace(context, slot, record, on_result, warm, bool(pending))
         finally:
             for slot in slots:
@@ -301,11 +315,14 @@ class DaskExecutor:
         self.scheduler, self.workers, self.time_limit_s = scheduler, workers, time_limit_s
         self.on_note: OnNote | None = None  # set by the runner: where the line about the warm-up goes
 
-    def map(self, payloads: Iterable[dict], on_result: OnResult) -> None:
+    def map(self, payloads: Iterable[dict], on_result: OnResult, pipelines: list[dict] | None = None) -> None:
+        """Run every payload on the cluster, at most IN_FLIGHT_PER_WORKER per worker submitted at a time (a
+        stream of a million tasks is never listed); ``pipelines`` is unused: workers warm up in their first task."""
         from distributed import Client, LocalCluster, as_completed
 
-        payloads = list(payloads)
-        if not payloads:
+        source = iter(payloads)
+        first = list(itertools.islice(source, 1))
+        if not first:
             return
         if self.on_note is not None:  # the warm-up runs inside each worker's first task: nothing to tell it by here
             self.on_note("the Dask workers warm up before their first task: compiling regpipe's kernels where their "
@@ -320,9 +337,16 @@ class DaskExecutor:
                                    env=runtime.wait_variables())
         try:
             with Client(self.scheduler or cluster, timeout="30s") as client:
-                futures = [client.submit(_run_json, json.dumps(p), self.time_limit_s, pure=False) for p in payloads]
-                for future in as_completed(futures):
+                def submit(data: dict):
+                    return client.submit(_run_json, json.dumps(data), self.time_limit_s, pure=False)
+
+                workers = max(1, len(client.scheduler_info().get("workers", {})) or (self.workers or 1))
+                window = itertools.chain(first, source)
+                running = as_completed([submit(p) for p in itertools.islice(window, IN_FLIGHT_PER_WORKER * workers)])
+                for future in running:
                     on_result(json.loads(future.result()))
+                    for data in itertools.islice(window, 1):  # one in for each one out
+                        running.add(submit(data))
         except OSError as exc:
             raise SpecError(f"cannot reach the Dask scheduler {self.scheduler!r} ({exc})") from None
         finally:

@@ -18,11 +18,15 @@ from regpipe.bench.config import BenchConfig
 from regpipe.bench.environment import Environment
 from regpipe.bench.fingerprint import fingerprints
 from regpipe.bench.lock import folder_lock
-from regpipe.bench.task import payload, tasks_of
+from regpipe.bench.executors import DaskExecutor, LocalExecutor
+from regpipe.bench.task import check_task_count, iter_tasks, payload, pipeline_payload
 from regpipe.errors import one_line
 from regpipe.files import write_bytes_atomically
 from regpipe.record import RunRecord
 from regpipe.result import json_safe
+
+
+_STREAMING = (LocalExecutor, DaskExecutor)  # executors that take a stream and the pipelines to warm up
 
 
 def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True, retry_failed: bool = False) -> dict:
@@ -38,9 +42,9 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
     counts the tasks run again for either reason. Once tasks may start, the invocation is logged to
     runs.jsonl however it ends.
     """
-    tasks = tasks_of(config)  # first: a sweep too big to list is refused before the folder is touched
-    prints = fingerprints(config)
-    expected = {t.key: prints[(t.problem, t.pipeline)] for t in tasks}
+    total = check_task_count(config)  # first: a sweep too big is refused before the folder is touched
+    prints = fingerprints(config)  # one per (problem, pipeline): tasks are streamed, never listed
+    expected = _Expected(config, prints)
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out):  # before anything in the folder is read or written
         path = out / results.RESULTS
@@ -49,9 +53,11 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
         _keep_config(config, out)
         stale = _stale(records, expected)
         done = {r.key: r.status for r in records if r.key not in stale}
+        del records  # only their keys and statuses are needed from here on
         again = results.FAILED if retry_failed else results.RERUN  # statuses that are not done
-        retry = {t.key for t in tasks if done.get(t.key) in again}
-        todo = [t for t in tasks if t.key not in done or t.key in retry]
+        retry = {key for key, status in done.items() if status in again and key in expected}
+        todo = total - sum(1 for key in done if key in expected) + len(retry)
+        pending = (t for t in iter_tasks(config) if t.key not in done or t.key in retry)
         counts = dict.fromkeys(results.COUNTS, 0) | {"skipped": len(done) - len(retry), "retried": len(retry),
                                                       "changed": len(stale)}
         clock = _Clock()
@@ -71,12 +77,16 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
                 results.set_aside(path, stale, results.STALE, superseded=False)
             if retry_failed:  # also when nothing failed: duplicates of an older folder are set aside too
                 results.set_aside(path, retry)
-            with results.Appender(path) as appender, _Progress(len(todo), progress) as bar:
+            with results.Appender(path) as appender, _Progress(todo, progress) as bar:
                 noted = hasattr(executor, "on_note")  # executors that predate it say nothing of their warm-up
                 if noted:
                     executor.on_note = bar.note
                 try:
-                    executor.map((payload(config, t, expected[t.key]) for t in todo), on_result)
+                    work = (payload(config, t, expected[t.key]) for t in pending)
+                    if isinstance(executor, _STREAMING):  # a stream, with the pipelines to warm up beside it
+                        executor.map(work, on_result, [{"pipeline": pipeline_payload(q)} for q in config.pipelines])
+                    else:
+                        executor.map(work, on_result)
                 finally:
                     if noted:
                         executor.on_note = None
@@ -92,7 +102,22 @@ def run_bench(config: BenchConfig, out: Path, executor, *, progress: bool = True
     return counts
 
 
-def _stale(records: list[RunRecord], expected: dict[results.Key, str]) -> set[results.Key]:
+@attrs.frozen
+class _Expected:
+    """The fingerprint each task of the config must have, by task key; ``key in expected``: a task of the config."""
+
+    config: BenchConfig
+    prints: dict[tuple[str, str], str]
+
+    def __contains__(self, key) -> bool:
+        problem, pipeline, trial = key
+        return (problem, pipeline) in self.prints and isinstance(trial, int) and 0 <= trial < self.config.trials
+
+    def __getitem__(self, key) -> str:
+        return self.prints[key[:2]]
+
+
+def _stale(records: list[RunRecord], expected: _Expected) -> set[results.Key]:
     """Keys of the tasks of ``expected`` whose record was made by another configuration.
 
     A record without a fingerprint (a folder from before them) is of an unknown configuration:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 import traceback
 import zlib
+from collections.abc import Iterator
 from typing import Any
 
 import attrs
@@ -52,12 +53,28 @@ def task_seed(base: int, task: Task) -> int:
     return int(np.random.SeedSequence(base, spawn_key=key).generate_state(1)[0])
 
 
-def tasks_of(config: BenchConfig) -> list[Task]:
-    # checked again here: `--trials` replaces bench.trials after the config was validated
+def check_task_count(config: BenchConfig) -> int:
+    """The number of tasks of ``config``; a SpecError past the bound (checked again here: ``--trials`` replaces
+    bench.trials after the config was validated)."""
     reason = too_many_tasks(len(config.problems), len(config.pipelines), config.trials)
     if reason:
         raise SpecError(f"too many tasks: {reason} (lower bench.trials or --trials)")
-    return [Task(p.name, q.name, t) for p in config.problems for q in config.pipelines for t in range(config.trials)]
+    return len(config.problems) * len(config.pipelines) * config.trials
+
+
+def iter_tasks(config: BenchConfig) -> Iterator[Task]:
+    """Every task of ``config``, one at a time (a million trials are never listed): problem, pipeline, trial."""
+    check_task_count(config)
+    return (Task(p.name, q.name, t) for p in config.problems for q in config.pipelines for t in range(config.trials))
+
+
+def tasks_of(config: BenchConfig) -> list[Task]:
+    return list(iter_tasks(config))
+
+
+def pipeline_payload(spec) -> dict[str, str | None]:
+    """A pipeline as a payload carries it: each part's spec as text, None where absent."""
+    return {part: None if getattr(spec, part) is None else str(getattr(spec, part)) for _, part in PARTS}
 
 
 def payload(config: BenchConfig, task: Task, fingerprint: str | None = None) -> dict[str, Any]:
@@ -71,7 +88,7 @@ def payload(config: BenchConfig, task: Task, fingerprint: str | None = None) -> 
     return {
         "task": attrs.asdict(task),
         "problem_spec": attrs.asdict(config.problem_spec(task.problem)),
-        "pipeline": {part: None if getattr(spec, part) is None else str(getattr(spec, part)) for _, part in PARTS},
+        "pipeline": pipeline_payload(spec),
         "seed": task_seed(config.seed, task),
         "problem_seed": problem_seed(config.seed, task.problem, task.trial),
         "thresholds": [config.success_rotation_deg, config.success_translation_rel],

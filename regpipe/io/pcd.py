@@ -18,6 +18,7 @@ import numpy as np
 
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError, one_line
+from regpipe.memory import check_fits
 from regpipe.io.common import HEADER_LIMIT, NORMAL_FIELDS, check_line_lengths, checked, columns_of, writing
 
 _TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("I", 1): "i1", ("I", 2): "<i2", ("I", 4): "<i4", ("I", 8): "<i8",
@@ -171,6 +172,8 @@ def _compressed(path, start, body, points, kinds, counts, wanted) -> np.ndarray:
         if unpacked > _LZF_RATIO * packed + 64:
             raise InputError(f"{path}: PCD binary_compressed sizes are impossible ({packed} bytes cannot unpack "
                              f"to {unpacked})")
+        # the unpacked bytes, then the wanted fields as float64 (stacked, then converted): sized before any of it
+        check_fits(unpacked + 2 * points * len(wanted) * 8, f"{path}: decoding its binary_compressed data")
         compressed = stream.read(packed)
     lzf = _lzf()
     try:

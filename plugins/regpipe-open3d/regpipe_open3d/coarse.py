@@ -120,9 +120,12 @@ class _Open3DCoarse:
         down = to_open3d(PointCloud(cloud.points)).voxel_down_sample(voxel)  # normals estimated below, on the grid
         normal_radius = 2.0 * voxel if self.normal_radius is None else float(self.normal_radius)
         feature_radius = 5.0 * voxel if self.feature_radius is None else float(self.feature_radius)
-        down.estimate_normals(o3d().geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=self.normal_max_nn))
+        # no more neighbours than points: the same search, and Open3D reserves max_nn per query (2^31: gigabytes)
+        points = max(len(down.points), 3)
+        down.estimate_normals(o3d().geometry.KDTreeSearchParamHybrid(radius=normal_radius,
+                                                                      max_nn=min(self.normal_max_nn, points)))
         features = registration.compute_fpfh_feature(
-            down, o3d().geometry.KDTreeSearchParamHybrid(radius=feature_radius, max_nn=self.feature_max_nn))
+            down, o3d().geometry.KDTreeSearchParamHybrid(radius=feature_radius, max_nn=min(self.feature_max_nn, points)))
         return down, features
 
     # set by each registrar (max_correspondence_distance too, as a field of its own)

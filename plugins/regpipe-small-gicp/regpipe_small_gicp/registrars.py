@@ -137,6 +137,12 @@ class _OnKdTree(_SmallGICPRegistrar):
         pass
 
 
+def _neighbours(k: int, cloud) -> int:
+    """No more neighbours than the cloud has points: the same search, and small_gicp sizes per-point buffers by k
+    (2^31 would be gigabytes a thread)."""
+    return max(1, min(int(k), cloud.size()))
+
+
 def _neighbours_field(doc: str):
     # small_gicp falls back to an identity covariance below 5 neighbours
     return attrs.field(default=20, validator=[attrs.validators.ge(5), attrs.validators.le(C_INT_MAX)],
@@ -161,7 +167,7 @@ class SmallGICPPointToPlaneICP(_OnKdTree):
     registration_type = "PLANE_ICP"
 
     def _prepare(self, target, source, tree, threads: int) -> None:
-        small_gicp.estimate_normals(target, tree, self.num_neighbors, threads)
+        small_gicp.estimate_normals(target, tree, _neighbours(self.num_neighbors, target), threads)
 
 
 @attrs.frozen
@@ -174,8 +180,8 @@ class SmallGICPGeneralizedICP(_OnKdTree):
     registration_type = "GICP"
 
     def _prepare(self, target, source, tree, threads: int) -> None:
-        small_gicp.estimate_covariances(target, tree, self.num_neighbors, threads)
-        small_gicp.estimate_covariances(source, None, self.num_neighbors, threads)
+        small_gicp.estimate_covariances(target, tree, _neighbours(self.num_neighbors, target), threads)
+        small_gicp.estimate_covariances(source, None, _neighbours(self.num_neighbors, source), threads)
 
 
 #: small_gicp indexes voxels with 32-bit integers; coordinates / resolution must stay well inside them.
@@ -210,8 +216,8 @@ class SmallGICPVoxelizedGICP(_SmallGICPRegistrar):
     label = "small-gicp-vgicp"
 
     def _align(self, target, source, tree, initial, distance, threads, diagonal):
-        small_gicp.estimate_covariances(target, tree, self.num_neighbors, threads)
-        small_gicp.estimate_covariances(source, None, self.num_neighbors, threads)
+        small_gicp.estimate_covariances(target, tree, _neighbours(self.num_neighbors, target), threads)
+        small_gicp.estimate_covariances(source, None, _neighbours(self.num_neighbors, source), threads)
         resolution = 0.02 * diagonal if self.voxel_resolution is None else self.voxel_resolution
         _check_grid(resolution, np.vstack([target.points()[:, :3], source.points()[:, :3]]))  # rows are x y z 1
         voxels = small_gicp.GaussianVoxelMap(resolution)

@@ -12,6 +12,7 @@ from regpipe.cloud import PointCloud
 from regpipe.kit.features import fpfh
 from regpipe.kit.kdtree import KDTreeIndex
 from regpipe.kit.normals import orient_towards, pca_normals
+from regpipe.memory import check_fits
 
 Orientation = Literal["outward", "origin"]
 
@@ -33,6 +34,9 @@ def cloud_features(points: np.ndarray, voxel: float, params) -> Features:
     sampled = VoxelSampler(voxel).sample(PointCloud(points), None).points
     if len(sampled) < MIN_CORRESPONDENCES:
         return Features(sampled, np.zeros_like(sampled), np.zeros((len(sampled), 33)))
+    k = min(max(params.normal_neighbours, params.feature_neighbours), len(sampled))
+    check_fits(len(sampled) * k * 16, f"FPFH over {len(sampled)} points with {k} neighbours each "
+                                      "(normal_neighbours, feature_neighbours)")  # distances and rows, 8 bytes each
     index = KDTreeIndex().build(sampled)
     _, rows = index.query_knn(sampled, min(params.normal_neighbours, len(sampled)),
                               max_distance=params.normal_radius_voxels * voxel)

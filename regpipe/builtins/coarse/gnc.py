@@ -11,6 +11,7 @@ from regpipe.builtins.coarse.features import MIN_CORRESPONDENCES
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import DegenerateCorrespondences, StopReason, at_least_one, best_fit_transform, positive
+from regpipe.memory import check_fits
 
 
 @njit(cache=True)
@@ -99,6 +100,7 @@ def prune_correspondences(src, dst, bound, starts: int = 1000, budget: int = 200
     """(mask, words): the correspondences of a large clique of the compatibility graph (TEASER++ takes the maximum
     clique; this a greedy approximation): from each of the first ``starts`` vertices of the maximum k-core (by core
     number, then degree), greedily, the largest found within ``budget`` adjacency look-ups."""
+    check_fits(len(src) ** 2, f"fpfh-gnc: the compatibility graph of {len(src)} correspondences (max_prune)")
     adjacent, degree = _compatibility(np.ascontiguousarray(src), np.ascontiguousarray(dst), float(bound))
     core = _core_numbers(adjacent, degree)
     k = int(core.max()) if len(core) else 0

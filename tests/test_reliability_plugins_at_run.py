@@ -125,7 +125,9 @@ def test_cli_plugins_misbehaving_at_run_time(clouds):
     cases = {name: ["run", *clouds, "--registrar", name]
              for name in ("run-exit0", "run-exit3", "run-generator-exit", "run-interrupt", "run-nan-matrix")}
     cases["prints"] = ["run", *clouds, "--registrar", "run-prints", "--json"]
-    cases["thread"] = ["run", *clouds, "--registrar", "run-thread", "--json"]
+    cases["thread"] = ["run", *clouds, "--registrar", "run-thread", "--json"]  # in regpipe run's child
+    cases["thread-sample"] = ["sample", clouds[0], "--sampler", "run-thread-sampler", "--output", clouds[0] + ".out.npy",
+                              "--json"]  # in the command's own process
     cases["unbounded"] = ["run", *clouds, "--index", "run-unbounded", "--registrar", "icp"]
     cases["defaults"] = ["run", *clouds, "--json"]
     cases["warns"] = ["run", *clouds, "--registrar", "run-warns", "--json"]
@@ -140,9 +142,10 @@ def test_cli_plugins_misbehaving_at_run_time(clouds):
     for name in ("prints", "thread", "defaults", "warns", "warns-debug"):
         assert done[name].returncode == 0, done[name].stderr
         assert json.loads(done[name].stdout)["status"] == "ok"  # stdout is the document alone
+    assert done["thread-sample"].returncode == 0 and json.loads(done["thread-sample"].stdout)["output_points"] == 300
     assert "hello from the plugin's print" in done["prints"].stderr
     assert "hello from the plugin's fd 1" in done["prints"].stderr
-    assert "1 thread(s) left running by plugin code ('plugin-sleeper')" in done["thread"].stderr
+    assert "1 thread(s) left running by plugin code ('sampler-sleeper')" in done["thread-sample"].stderr
     assert "warning" not in done["warns"].stderr.lower()  # other libraries' warnings: the debug output's
     assert ("regpipe: debug: UserWarning (misbehave_at_run.py:" in done["warns-debug"].stderr
             and "a library's warning, on two lines\n" in done["warns-debug"].stderr)

@@ -37,13 +37,13 @@ def plugin_parts(pipeline) -> list[tuple[str, Any]]:
 
 
 def run_in_child(pipeline, source, target, *, initial, ground_truth, seed, label: str, on_compiling, on_warmed,
-                 time_limit_s: float | None):
+                 time_limit_s: float | None, debug: bool = False):
     """``(pipeline.run(...), the warm-up's Watch)``, run in a spawned child; a crash of the child, or a run past
     ``time_limit_s``, is a RegpipeError naming the plugin parts."""
     context = multiprocessing.get_context("spawn")
     receive, send = context.Pipe(duplex=False)
     process = context.Process(target=_child, daemon=True, args=(
-        send, pipeline, source, target, initial, ground_truth, seed, label, on_compiling, on_warmed))
+        send, pipeline, source, target, initial, ground_truth, seed, label, on_compiling, on_warmed, debug))
     started = time.perf_counter()
     process.start()
     send.close()
@@ -109,15 +109,17 @@ def _end_with_parent() -> None:
         pass
 
 
-def _child(send, pipeline, source, target, initial, ground_truth, seed, label, on_compiling, on_warmed) -> None:
+def _child(send, pipeline, source, target, initial, ground_truth, seed, label, on_compiling, on_warmed,
+           debug) -> None:
     from regpipe import runtime
+    from regpipe.cli.guards import debug_warnings
 
     runtime.configure()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops this process
     _end_with_parent()
     os.dup2(2, 1)  # what the run prints goes to stderr, never into --json's stdout
     try:
-        with warmup.watch(on_compiling, label=label, on_warmed=on_warmed) as watched:
+        with debug_warnings(debug), warmup.watch(on_compiling, label=label, on_warmed=on_warmed) as watched:
             report = pipeline.run(source, target, initial=initial, ground_truth=ground_truth, seed=seed)
         message = ("ok", report, attrs.evolve(watched, on_compiling=None, on_warmed=None))
     except RegpipeError as exc:

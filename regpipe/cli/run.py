@@ -48,7 +48,8 @@ def cmd_run(args) -> int:
     if args.time_limit is not None or child.plugin_parts(pipeline):  # native code may crash: not this process
         report, warmed = child.run_in_child(pipeline, source, target, initial=initial, ground_truth=truth,
                                             seed=args.seed, label=_warmup_label(pipeline), on_compiling=_say_compiling,
-                                            on_warmed=_say_compiled, time_limit_s=args.time_limit)
+                                            on_warmed=_say_compiled, time_limit_s=args.time_limit,
+                                            debug=getattr(args, "debug", False))
     else:
         with warmup.watch(_say_compiling, label=_warmup_label(pipeline), on_warmed=_say_compiled) as warmed:
             report = pipeline.run(source, target, initial=initial, ground_truth=truth, seed=args.seed)

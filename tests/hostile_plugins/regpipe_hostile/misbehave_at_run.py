@@ -62,6 +62,14 @@ class LeavesAThread(_Registrar):
         threading.Thread(target=time.sleep, args=(3600,), name="plugin-sleeper").start()
 
 
+class SamplerLeavingAThread:
+    """A sampler that starts a thread that would keep the process alive for an hour, and returns the cloud."""
+
+    def sample(self, cloud, rng):
+        threading.Thread(target=time.sleep, args=(3600,), name="sampler-sleeper").start()
+        return cloud
+
+
 class NanMatrix(_Registrar):
     """Builds a RigidTransform from a NaN matrix: regpipe's InputError, raised inside the plugin."""
 
@@ -124,4 +132,5 @@ REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit
 @regpipe.hookimpl
 def regpipe_components():
     return ([regpipe.Component("registrar", name, cls) for name, cls in REGISTRARS.items()]
-            + [regpipe.Component("index", "run-unbounded", UnboundedIndex)])
+            + [regpipe.Component("index", "run-unbounded", UnboundedIndex),
+               regpipe.Component("sampler", "run-thread-sampler", SamplerLeavingAThread)])

@@ -19,7 +19,7 @@ _LAZY = {
     "DatasetError": "regpipe.errors", "InputError": "regpipe.errors", "PluginError": "regpipe.errors",
     "RegpipeError": "regpipe.errors", "SpecError": "regpipe.errors", "hookimpl": "regpipe.hookspecs",
     "read_cloud": "regpipe.io", "write_cloud": "regpipe.io", "write_las": "regpipe.io", "write_pcd": "regpipe.io",
-    "write_ply": "regpipe.io", "Pipeline": "regpipe.pipeline", "RunReport": "regpipe.pipeline",
+    "write_ply": "regpipe.io", "Pipeline": "regpipe.pipeline", "align": "regpipe.pipeline", "RunReport": "regpipe.pipeline",
     "Timings": "regpipe.pipeline", "BuiltIndex": "regpipe.protocols", "NeighborIndex": "regpipe.protocols",
     "Registrar": "regpipe.protocols", "Sampler": "regpipe.protocols", "Registry": "regpipe.registry",
     "default_registry": "regpipe.registry", "IterationRecord": "regpipe.result",
@@ -63,6 +63,6 @@ def create(kind: str, spec):
 __all__ = [
     "BuiltIndex", "Component", "ComponentSpec", "DatasetError", "InputError", "IterationRecord", "NeighborIndex", "Param",
     "PluginError", "PointCloud", "Pipeline", "Registrar", "RegistrationResult", "Registry", "RegpipeError",
-    "RigidTransform", "RunReport", "Sampler", "SpecError", "Timings", "create", "datasets", "default_registry",
+    "RigidTransform", "RunReport", "Sampler", "SpecError", "Timings", "align", "create", "datasets", "default_registry",
     "hookimpl", "kit", "parse_spec", "read_cloud", "write_cloud", "write_las", "write_pcd", "write_ply",
 ]

@@ -89,6 +89,24 @@ class PointCloud:
             if low < 0 or high >= n:
                 raise InputError(f"faces: vertex indices must lie in [0, {n}), found {low}..{high}")
 
+    @classmethod
+    def of(cls, value, what: str = "cloud") -> PointCloud:
+        """``value`` as a PointCloud: a PointCloud as it is, an N x 3 array as its points, an N x 6 array as points
+        then normals (x y z nx ny nz); anything else is an InputError naming ``what``."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, (np.ndarray, list, tuple)):
+            array = np.asarray(value)
+            if array.ndim == 2 and array.shape[1] in (3, 6) and array.dtype.kind in "biuf":
+                try:
+                    return cls(array[:, :3], normals=array[:, 3:] if array.shape[1] == 6 else None)
+                except InputError as exc:
+                    raise InputError(f"{what}: {exc}") from None
+            shape = getattr(array, "shape", None)
+            raise InputError(f"{what}: expected a PointCloud, or an N x 3 (x y z) or N x 6 (x y z nx ny nz) array of "
+                             f"numbers, got an array of shape {shape} and dtype {array.dtype}")
+        raise InputError(f"{what}: expected a PointCloud, or an N x 3 or N x 6 array, got {type(value).__name__}")
+
     def __len__(self) -> int:
         return len(self.points)
 

@@ -106,6 +106,20 @@ class RunReport:
     chosen: Chosen | None = None  # the scale and the parameters chosen from it (None: nothing measured)
     score: Score | None = None  # fitness and rmse within a bound, measured by the pipeline
 
+    def history_rows(self) -> list[dict[str, Any]]:
+        """The fine registrar's history joined with its errors: one plain dict per iteration (iteration 0 the
+        start) with ``iteration, elapsed_s, rmse, fitness, correspondences, transform`` (4 x 4 lists) and, with
+        ground truth, ``rotation_error_deg, translation_error, translation_error_rel`` (None without): ready for
+        plotting, a CSV writer or ``pandas.DataFrame(rows)``."""
+        errors = self.history_errors or (None,) * len(self.result.history)
+        return [{"iteration": state.iteration, "elapsed_s": state.elapsed_s, "rmse": state.rmse,
+                 "fitness": state.fitness, "correspondences": state.correspondences,
+                 "transform": state.transform.tolist(),
+                 "rotation_error_deg": None if error is None else error.rotation_deg,
+                 "translation_error": None if error is None else error.translation,
+                 "translation_error_rel": None if error is None else error.translation_rel}
+                for state, error in zip(self.result.history, errors)]
+
 
 @attrs.define(init=False)
 class Pipeline:
@@ -171,14 +185,15 @@ class Pipeline:
         *,
         seed: int | np.random.SeedSequence | None = 0,
     ) -> RunReport:
-        """Register ``source`` onto ``target``; ground truth maps source into the target frame."""
-        for name, cloud in (("source", source), ("target", target)):
-            if not isinstance(cloud, PointCloud):
-                raise InputError(f"{name}: expected a PointCloud, got {type(cloud).__name__}")
-        initial = RigidTransform.identity() if initial is None else initial
-        for name, value in (("initial", initial), ("ground_truth", ground_truth)):
-            if value is not None and not isinstance(value, RigidTransform):
-                raise InputError(f"{name}: expected a RigidTransform, got {type(value).__name__}")
+        """Register ``source`` onto ``target``; ground truth maps source into the target frame.
+
+        Clouds are PointClouds or N x 3 (N x 6 with normals) arrays; ``initial`` and ``ground_truth`` are
+        RigidTransforms or 4 x 4 matrices.
+        """
+        source, target = PointCloud.of(source, "source"), PointCloud.of(target, "target")
+        initial = RigidTransform.identity() if initial is None else RigidTransform.of(initial, "initial")
+        if ground_truth is not None:
+            ground_truth = RigidTransform.of(ground_truth, "ground_truth")
         if not (seed is None or isinstance(seed, np.random.SeedSequence)
                 or (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0)):
             raise InputError(f"seed: expected None or an integer >= 0, got {seed!r}")
@@ -291,3 +306,18 @@ def _checked_sample(sampler: Sampler, cloud: PointCloud, rng: np.random.Generato
     if not len(out):
         raise InputError(f"{role} {type(sampler).__name__} returned an empty cloud from {len(cloud)} points")
     return out
+
+
+def align(source, target, *, coarse: Any = None, initial=None, ground_truth=None, sampler: Any = DEFAULT_SAMPLER,
+          index: Any = DEFAULT_INDEX, registrar: Any = DEFAULT_REGISTRAR, seed: int | None = 0,
+          registry: Registry | None = None) -> RunReport:
+    """Register ``source`` onto ``target`` in one call: the default pipeline, or the parts given.
+
+    Clouds are PointClouds or N x 3 (N x 6 with normals) arrays; ``initial`` and ``ground_truth`` are
+    RigidTransforms or 4 x 4 matrices; each part a spec or a component object, as for :class:`Pipeline`.
+    ``coarse``: a global stage (``"fpfh-gnc"``) for clouds that do not start near each other.  Returns the
+    RunReport: ``.result.transform`` the estimate, ``.timings``, ``.error`` with ground truth, and
+    ``.history_rows()`` for plotting.
+    """
+    pipeline = Pipeline(sampler, None, index, registrar, coarse=coarse, registry=registry)
+    return pipeline.run(source, target, initial=initial, ground_truth=ground_truth, seed=seed)

@@ -97,7 +97,7 @@ class BrokenPlugin:
     error: str
 
 
-def _canonical(name: str) -> str:
+def canonical_name(name: str) -> str:
     """A distribution name as packaging compares them (PEP 503): case, '-', '_' and '.' do not matter."""
     return re.sub(r"[-_.]+", "-", name).lower()
 
@@ -190,7 +190,7 @@ class Registry:
         provided = Provided(component, plugin, distribution, version)
         for name in (component.name, *component.aliases):
             for other in self._by_name.get((component.kind, name), ()):
-                if _canonical(other.provider) == _canonical(provided.provider):
+                if canonical_name(other.provider) == canonical_name(provided.provider):
                     raise PluginError(
                         f"{component.kind} name {name!r} of plugin {plugin!r} is already provided by plugin "
                         f"{other.plugin!r} of the same distribution ({provided.provider})"
@@ -241,7 +241,7 @@ class Registry:
         provider, _, bare = name.rpartition(":")
         providers = self._by_name.get((kind, bare), [])
         if provider:
-            chosen = [p for p in providers if _canonical(p.provider) == _canonical(provider)]
+            chosen = [p for p in providers if canonical_name(p.provider) == canonical_name(provider)]
             if chosen:
                 return chosen[0]
             if providers:

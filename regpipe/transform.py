@@ -92,6 +92,19 @@ class RigidTransform:
         return cls(np.eye(4))
 
     @classmethod
+    def of(cls, value, what: str = "transform") -> RigidTransform:
+        """``value`` as a RigidTransform: one as it is, a 4 x 4 rigid matrix (array or nested lists) made one;
+        anything else is an InputError naming ``what``."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, (np.ndarray, list, tuple)):
+            try:
+                return cls(value)
+            except InputError as exc:
+                raise InputError(f"{what}: {exc}") from None
+        raise InputError(f"{what}: expected a RigidTransform or a 4 x 4 matrix, got {type(value).__name__}")
+
+    @classmethod
     def from_rotation_translation(cls, rotation, translation=(0.0, 0.0, 0.0)) -> RigidTransform:
         matrix = np.eye(4)
         matrix[:3, :3] = _real_array(rotation, "rotation", (3, 3))

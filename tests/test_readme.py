@@ -27,10 +27,14 @@ def test_readme_states_exactly_three_commands_and_ci_runs_two_of_them():
     assert main_job.startswith("regpipe ")
 
 
-def test_python_example_runs_and_registers():
-    code = re.findall(r"```python\n(.*?)```", README, re.S)[0]
+def test_python_examples_run_and_register():
+    aligned, composed = re.findall(r"```python\n(.*?)```", README, re.S)[:2]
     namespace = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(aligned, "README.md", "exec"), namespace)  # arrays in, typed components, the coarse stage
+    report = namespace["report"]
+    assert report.error.rotation_deg < 0.5 and len(report.history_rows()) == len(report.result.history) > 1
+    namespace = {}
+    exec(compile(composed, "README.md", "exec"), namespace)
     report = namespace["report"]
     assert report.error.rotation_deg < 0.1  # independent voxel samples of source and target: not exact
 

@@ -7,7 +7,7 @@ from typing import Any
 
 from regpipe import datasets
 from regpipe.cli import tables
-from regpipe.registry import default_registry
+from regpipe.registry import canonical_name, default_registry
 from regpipe.cli.guards import json_output
 
 
@@ -38,6 +38,7 @@ def cmd_plugins(args) -> int:
          "parameters": [], "doc": ""}
         for b in registry.broken
     ]
+    rows = _filtered(rows, getattr(args, "kind", None), getattr(args, "dist", None))
     if args.json:
         print(json.dumps(rows, indent=2), file=json_output())
         return 0
@@ -45,14 +46,32 @@ def cmd_plugins(args) -> int:
     components = [r for r in rows if r["status"] == "ok"]
     tables.show(
         console, "regpipe components (a name several distributions provide is spelt DIST:NAME)",
-        ["kind", "name", "parameters: type = default  (doc)", tables.Column("distribution", 1)],
-        [[r["kind"], _shown_name(r), "\n".join(_parameter_line(q) for q in r["parameters"]) or "-",
+        ["kind", "name", "what it is", "parameters: type = default  (doc)", tables.Column("distribution", 1)],
+        [[r["kind"], _shown_name(r), _first_line(r["doc"]) or "-",
+          "\n".join(_parameter_line(q) for q in r["parameters"]) or "-",
           f"{r['distribution'] or r['plugin']} {r['version'] or ''}".strip()] for r in components], wide=args.wide)
     broken = [r for r in rows if r["status"] == "broken"]
     if broken:
         tables.show(console, "broken plugins (their components cannot be used)", ["plugin", "distribution", "error"],
                     [[r["plugin"], r["distribution"], r["error"]] for r in broken], wide=args.wide)
     return 0
+
+
+def _filtered(rows: list[dict], kind: str | None, dist: str | None) -> list[dict]:
+    """The rows of ``kind`` (broken plugins have none: left out then) and of distribution ``dist``."""
+    if kind is not None:
+        rows = [r for r in rows if r["kind"] == kind]
+    if dist is not None:
+        wanted = canonical_name(dist)
+        rows = [r for r in rows if canonical_name(r["distribution"] or r["plugin"]) == wanted]
+    return rows
+
+
+def _first_line(doc: str) -> str:
+    """A component's doc up to its first full stop (or line): the one line the table shows."""
+    text = " ".join((doc or "").split())
+    end = text.find(". ")
+    return text if end < 0 else text[:end + 1]
 
 
 def _parameter_row(param) -> dict[str, Any]:

@@ -90,6 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
     plugins.add_argument("--json", action="store_true",
                          help="print every component (parameters, distribution, version) and every broken plugin "
                               "as one JSON list instead of tables")
+    plugins.add_argument("--kind", choices=("sampler", "index", "registrar"), default=None,
+                         help="only components of this kind")
+    plugins.add_argument("--dist", default=None, metavar="DIST",
+                         help="only what this distribution provides (regpipe for the built-ins; as pip compares "
+                              "names: case, - and _ alike)")
     plugins.add_argument("--wide", action="store_true", help=WIDE_HELP)
 
     ds = sub.add_parser("datasets", help="list named datasets, or fetch one")

@@ -89,7 +89,8 @@ def test_every_figure_has_a_caption_that_says_what_it_shows(report):
     captions = re.findall(r"<figcaption>(.*?)</figcaption>", page)
     images = re.findall(r'<img alt="([^"]+)"', page)
     assert len(captions) == len(images) >= 7 and all(len(c) > 60 for c in captions)
-    assert set(images) >= {"pareto", "convergence_bunny", "aligned_bunny", "aligned_scans_bun045-bun000",
+    scans = plots.slug("scans/bun045-bun000")  # "/" is flattened, so the name carries a hash of its own
+    assert set(images) >= {"pareto", "convergence_bunny", "aligned_bunny", f"aligned_{scans}",
                            "success_by_angle", "success_by_overlap", "stage_times"}
     assert all((out / f"{name}.png").stat().st_size > 1000 for name in images)
     assert any("good, trial" in c and "the median of 3" in c for c in captions)  # the aligned clouds' trial

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_report import _chromium, _toml  # the browser the other browser test finds, and its sweep-as-TOML
 
-from regpipe.bench import run_bench, view3d
+from regpipe.bench import plots, run_bench, view3d
 from regpipe.bench.config import parse_config
 from regpipe.bench.executors import LocalExecutor
 from regpipe.bench.report import Figure, _problem_of, build_report
@@ -160,7 +160,7 @@ def test_the_report_has_a_3d_view_per_problem(sweep):
     assert page.count('<h2 id="view3d">') == 1 and page.count('class="view3d"') == 2
     assert page.count("regl 2.1.1") == 1  # the library once per page, not per problem
     assert page.index('id="figures"') < page.index('id="view3d"')
-    for name in ("aligned_bunny", "aligned_scans_bun045-bun000"):
+    for name in ("aligned_bunny", f"aligned_{plots.slug('scans/bun045-bun000')}"):
         assert f'data-still="{name}"' in page and f'<img alt="{name}"' in page  # the fallback is in the page
 
 

@@ -34,6 +34,11 @@ Plugin test suites import these instead of writing them again::
 """
 
 from regpipe.testing.checks import (
+    check_coarse,
+    check_coarse_featureless_input,
+    check_coarse_iterations_and_history,
+    check_coarse_recovers_large_rotations,
+    check_coarse_seeded,
     check_index,
     check_index_bad_input,
     check_index_build_leaves_index_unchanged,
@@ -61,6 +66,7 @@ from regpipe.testing.checks import (
     check_sampler_points_in_bounds,
     check_sampler_returns_new_object,
     check_sampler_returns_point_cloud,
+    coarse_checks,
     describe,
     index_checks,
     parametrize_with_checks,
@@ -71,7 +77,9 @@ from regpipe.testing.cli import Command, cli, installed_components, listing, onl
 from regpipe.testing.fixtures import angle_to, bunny_mesh_subset, bunny_subset, moved_bunny_files, rotated
 
 __all__ = [
-    "Command", "angle_to", "bunny_mesh_subset", "bunny_subset", "check_index", "check_index_bad_input",
+    "Command", "angle_to", "bunny_mesh_subset", "bunny_subset", "check_coarse", "check_coarse_featureless_input",
+    "check_coarse_iterations_and_history", "check_coarse_recovers_large_rotations", "check_coarse_seeded",
+    "coarse_checks", "check_index", "check_index_bad_input",
     "check_index_build_leaves_index_unchanged", "check_index_distance_bound", "check_index_dtypes_and_shapes",
     "check_index_exact_nearest", "check_index_good_hint", "check_index_knn_bad_input", "check_index_knn_distance_bound",
     "check_index_knn_exact", "check_index_query_takes_hint", "check_index_wrong_hint",

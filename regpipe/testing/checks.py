@@ -58,11 +58,13 @@ __all__ = [
     "check_sampler", "check_sampler_deterministic", "check_sampler_leaves_input_unchanged",
     "check_sampler_non_empty", "check_sampler_points_in_bounds", "check_sampler_returns_new_object",
     "check_sampler_returns_point_cloud",
-    "describe", "index_checks", "parametrize_with_checks", "registrar_checks", "sampler_checks",
+    "check_coarse", "check_coarse_featureless_input", "check_coarse_iterations_and_history",
+    "check_coarse_recovers_large_rotations", "check_coarse_seeded",
+    "coarse_checks", "describe", "index_checks", "parametrize_with_checks", "registrar_checks", "sampler_checks",
 ]
 
 Check = Callable[..., None]
-_CHECKS: dict[str, list[Check]] = {"sampler": [], "index": [], "registrar": []}
+_CHECKS: dict[str, list[Check]] = {"sampler": [], "index": [], "registrar": [], "coarse": []}
 
 
 # plumbing ---------------------------------------------------------------------------------------------------
@@ -160,6 +162,12 @@ def sampler_checks() -> list[Check]:
 def registrar_checks() -> list[Check]:
     """The named checks of the Registrar contract, in the order :func:`check_registrar` runs them."""
     return list(_CHECKS["registrar"])
+
+
+def coarse_checks() -> list[Check]:
+    """The named checks a coarse (global) registrar keeps beyond every registrar's, in the order
+    :func:`check_coarse` runs them."""
+    return list(_CHECKS["coarse"])
 
 
 def parametrize_with_checks(kind: str, components) -> Any:
@@ -795,6 +803,72 @@ def check_registrar_degenerate_clouds(component, registry=None) -> None:
         _assert_rigid(getattr(result, "transform", None), f"{name}: the result's transform")
 
 
+# coarse registrars ------------------------------------------------------------------------------------------
+#: Rotations a coarse stage must undo from no start at all: about three axes, up to nearly half a turn.
+LARGE_ROTATIONS_DEG = (60.0, 120.0, 175.0)
+#: What a coarse estimate may be off (a fine registrar takes it from there).
+COARSE_TOLERANCE_DEG = 5.0
+
+
+def _large_motion(angle_deg: float, seed: int) -> RigidTransform:
+    axis = np.random.default_rng(seed).normal(size=3)
+    return RigidTransform.from_rotvec(axis / np.linalg.norm(axis) * np.radians(angle_deg), [0.01, -0.02, 0.005])
+
+
+@_named_check("coarse")
+def check_coarse_recovers_large_rotations(component, registry=None) -> None:
+    """From the identity, a Bunny subset's exact copy turned by 60, 120 and 175 degrees (about three axes) to
+    within COARSE_TOLERANCE_DEG: what tells a global stage from a local one."""
+    source = bunny_subset()
+    misses = []
+    for k, angle in enumerate(LARGE_ROTATIONS_DEG):
+        truth = _large_motion(angle, k)
+        result = _register(component, registry, source, source.transformed(truth))
+        error = angle_to(truth, result)
+        if not error < COARSE_TOLERANCE_DEG:
+            misses.append(f"{error:.3g} deg off a {angle:g} deg turn ({result.stop_reason})")
+    _require(not misses, lambda: f"{'; '.join(misses)} (at most {COARSE_TOLERANCE_DEG:g} deg allowed: a coarse "
+             "stage must not need a start near the answer)")
+
+
+@_named_check("coarse")
+def check_coarse_seeded(component, registry=None) -> None:
+    """The same component on the same clouds gives the same estimate, bit for bit (seeded, or deterministic)."""
+    source = bunny_subset()
+    target = source.transformed(_large_motion(120.0, 1))
+    first, second = (_register(component, registry, source, target) for _ in range(2))
+    a, b = np.asarray(first.transform.matrix), np.asarray(second.transform.matrix)
+    _require(np.array_equal(a, b), f"two runs differ by {np.abs(a - b).max():.3g}: seed the sampling (a seed "
+             "parameter), so that a sweep's results repeat")
+
+
+@_named_check("coarse")
+def check_coarse_featureless_input(component, registry=None) -> None:
+    """On a flat square (no feature tells one place from another): ``converged=False`` with the reason in
+    ``stop_reason``, or an InputError; never a claimed success."""
+    points = np.random.default_rng(3).uniform(-0.05, 0.05, size=(3000, 3))
+    points[:, 2] = 0.0
+    flat = PointCloud(points)
+    try:
+        result = _register(component, registry, flat, flat.transformed(_large_motion(90.0, 2)))
+    except InputError:
+        return
+    _require(not result.converged, f"converged ({result.stop_reason!r}) on a featureless flat square: say it "
+             "cannot (converged=False, a stop reason such as 'degenerate-correspondences')")
+    _require(isinstance(result.stop_reason, str) and result.stop_reason.strip(), "no stop reason on a flat square")
+
+
+@_named_check("coarse")
+def check_coarse_iterations_and_history(component, registry=None) -> None:
+    """``iterations`` counts the stage's own loop (RANSAC samples, GNC steps: an int >= 0) or is None (a library
+    that does not say); ``history`` is empty, or holds IterationRecords ending at the result (every registrar's
+    history checks)."""
+    result = _registered(component, registry)
+    count = result.iterations
+    _require(count is None or (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 0),
+             f"iterations {count!r} is neither None nor an int >= 0")
+
+
 # every check of a role --------------------------------------------------------------------------------------
 def check_index(component, registry: Registry | None = None) -> None:
     """Run every index check (:func:`index_checks`) on ``component``; one AssertionError listing each failure.
@@ -831,3 +905,21 @@ def check_registrar(component, registry: Registry | None = None, *, max_rotation
     registration of the moved copy share one (each run alone registers it).
     """
     _run_checks("registrar", component, registry, max_rotation_error_deg=max_rotation_error_deg)
+
+
+def check_coarse(component, registry: Registry | None = None) -> None:
+    """Run every registrar check and every coarse check (:func:`coarse_checks`) on ``component``; one
+    AssertionError listing each failure.
+
+    Beyond the registrar's contract: from the identity, large rotations (60, 120, 175 degrees) of a Bunny subset
+    to within 5 degrees; the same estimate twice; on a featureless flat square ``converged=False`` with a reason
+    (or an InputError); ``iterations`` an int >= 0 or None.
+    """
+    failures = []
+    for kind in ("registrar", "coarse"):
+        try:
+            _run_checks(kind, component, registry)
+        except AssertionError as exc:
+            failures.append(str(exc))
+    if failures:
+        raise AssertionError("\n".join(failures))

@@ -256,11 +256,13 @@ RUNNABLE = [(doc, first, body) for doc in DOCS for first, body in python_blocks(
 
 @pytest.mark.parametrize("doc, first, body", RUNNABLE, ids=[f"{doc.name}:{first}" for doc, first, _ in RUNNABLE])
 def test_the_python_block_runs_and_its_components_keep_their_contracts(doc, first, body):
-    from regpipe.testing import check_index, check_registrar, check_sampler
+    from regpipe.testing import check_coarse, check_index, check_registrar, check_sampler
 
     namespace = {"__name__": f"doc_block_{first}"}
     exec(compile(body, f"{doc.relative_to(ROOT)}:{first}", "exec"), namespace)
     hook = namespace.get("regpipe_components")
     for component in hook() if hook else ():
         check = {"sampler": check_sampler, "index": check_index, "registrar": check_registrar}[component.kind]
+        if "coarse" in component.name:  # the guide's coarse template keeps the coarse checks too
+            check = check_coarse
         check(component.factory())  # templates have defaults for every parameter

@@ -104,10 +104,13 @@ def test_identical_points_stop_as_degenerate():
     assert result.stop_reason == "degenerate-correspondences"
 
 
-def test_needs_an_index_and_enough_points(bunny):
+def test_called_directly_it_builds_its_own_index_and_needs_enough_points(bunny):
     icp = regpipe.create("registrar", "icp")
-    with pytest.raises(InputError, match="index"):
-        icp.register(bunny, bunny, RigidTransform.identity(), None)
+    truth = RigidTransform.from_rotvec([0.0, 0.0, 0.05])
+    moved = bunny.transformed(truth)
+    direct = icp.register(bunny.points, moved.points)  # arrays, no start, no index: the identity and a k-d tree
+    piped = icp.register(bunny, moved, RigidTransform.identity(), regpipe.create("index", "kdtree").build(moved.points))
+    np.testing.assert_array_equal(direct.transform.matrix, piped.transform.matrix)
     two = PointCloud(np.eye(3)[:2])
     with pytest.raises(InputError, match="at least 3"):
         register(two, bunny)

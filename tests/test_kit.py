@@ -206,10 +206,12 @@ def test_the_loop_refuses_weights_outside_0_1(pair):
                               regpipe.create("index", "kdtree").build(target.points))
 
 
-def test_the_loop_needs_an_index(pair):
+def test_the_loop_called_without_an_index_builds_a_kdtree(pair):
     source, target, _ = pair
-    with pytest.raises(InputError, match="HalfWeights needs a neighbour index"):
-        HalfWeights().register(source, target, RigidTransform.identity(), None)
+    own = HalfWeights().register(source, target, RigidTransform.identity(), None)
+    given = HalfWeights().register(source, target, RigidTransform.identity(),
+                                   regpipe.create("index", "kdtree").build(target.points))
+    np.testing.assert_array_equal(own.transform.matrix, given.transform.matrix)
 
 
 def test_the_loop_warms_up_on_its_own():

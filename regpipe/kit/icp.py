@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from regpipe.cloud import PointCloud
-from regpipe.errors import InputError, PluginError
+from regpipe.errors import PluginError
 from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
 from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget,
                                      rms_motion)
@@ -239,11 +239,18 @@ class ICPLoop:
 
     # the loop ---------------------------------------------------------------------------------------------
     def register(
-        self, source: PointCloud, target: PointCloud, initial: RigidTransform, index: BuiltIndex | None
+        self, source: PointCloud, target: PointCloud, initial: RigidTransform | None = None,
+        index: BuiltIndex | None = None,
     ) -> RegistrationResult:
+        """Register ``source`` onto ``target`` from ``initial`` (the identity by default), searching ``index`` (by
+        default a k-d tree built here on the target): clouds may be N x 3 / N x 6 arrays, ``initial`` a 4 x 4."""
         name = type(self).__name__
-        if index is None:
-            raise InputError(f"{name} needs a neighbour index built on the target")
+        source, target = PointCloud.of(source, f"{name}: source"), PointCloud.of(target, f"{name}: target")
+        initial = RigidTransform.identity() if initial is None else RigidTransform.of(initial, f"{name}: initial")
+        if index is None:  # called directly, outside a pipeline
+            from regpipe.kit.kdtree import KDTreeIndex
+
+            index = KDTreeIndex().build(target.points)
         source.require(MIN_PAIRS, f"{name} (source)")
         target.require(MIN_PAIRS, f"{name} (target)")
         start = time.perf_counter()

@@ -108,9 +108,14 @@ class CoarseRegistrar:
     def estimate(self, src, dst, threshold):  # pragma: no cover - overridden
         raise NotImplementedError
 
-    def register(self, source: PointCloud, target: PointCloud, initial: RigidTransform,
-                 index: BuiltIndex | None) -> RegistrationResult:
+    def register(self, source: PointCloud, target: PointCloud, initial: RigidTransform | None = None,
+                 index: BuiltIndex | None = None) -> RegistrationResult:
+        """Register ``source`` onto ``target`` from scratch (``initial`` and ``index`` are not used); clouds may be
+        N x 3 / N x 6 arrays."""
         start = time.perf_counter()
+        name = type(self).__name__
+        source, target = PointCloud.of(source, f"{name}: source"), PointCloud.of(target, f"{name}: target")
+        initial = RigidTransform.identity() if initial is None else RigidTransform.of(initial, f"{name}: initial")
         if self.voxel_size is None and len(source) and len(target):
             measured = self.scaled(DataScale.measure(source, target))
             if measured.voxel_size is not None:

@@ -19,6 +19,7 @@ class IdentitySampler:
     """Keep every point (faces included)."""
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud = PointCloud.of(cloud, f"{type(self).__name__}: cloud")  # an N x 3 / N x 6 array works too
         return attrs.evolve(cloud)  # a new cloud, as every sampler returns; its read-only arrays are shared, not copied
 
 
@@ -39,6 +40,7 @@ class RandomSampler:
             raise ValueError("give exactly one of 'n' and 'ratio'")
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud = PointCloud.of(cloud, f"{type(self).__name__}: cloud")  # an N x 3 / N x 6 array works too
         cloud.require(1, "random sampling")
         count = self.n if self.n is not None else max(1, round(self.ratio * len(cloud)))
         if count >= len(cloud):
@@ -72,6 +74,7 @@ class VoxelSampler:
             raise ValueError("give exactly one of 'size' and 'points'")
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud = PointCloud.of(cloud, f"{type(self).__name__}: cloud")  # an N x 3 / N x 6 array works too
         cloud.require(1, "voxel sampling")
         points = cloud.points
         size = self.size if self.size is not None else edge_for(points, self.points)

@@ -123,6 +123,7 @@ class LloydSampler:
             raise ValueError("give exactly one of 'n' and 'ratio'")
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud = PointCloud.of(cloud, f"{type(self).__name__}: cloud")  # an N x 3 / N x 6 array works too
         return self.resample(cloud, rng)[0]
 
     def resample(self, cloud: PointCloud, rng: np.random.Generator) -> tuple[PointCloud, LloydReport]:

@@ -70,6 +70,7 @@ class SurfaceSampler:
     )
 
     def sample(self, cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+        cloud = PointCloud.of(cloud, f"{type(self).__name__}: cloud")  # an N x 3 / N x 6 array works too
         if self.seed is not None:
             rng = np.random.default_rng(self.seed)
         drawn = sample_surface(cloud, self.n, rng)

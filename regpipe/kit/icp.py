@@ -83,7 +83,8 @@ class Matches:
     ``weights`` (None: every pair counts fully) are in [0, 1] per source
     point; ``count`` and ``rmse`` are over the pairs kept (a row and a
     weight > 0), as the history records them.  Subclasses carry what their
-    own ``update`` needs instead of the arrays (see the built-in ``icp``).
+    own ``update`` needs instead of the arrays: ``regpipe.kit.surface.PlaneMatches``
+    holds normal equations (docs/writing-plugins.md, "A point-to-plane variant").
     """
 
     rows: np.ndarray

@@ -95,6 +95,12 @@ class SurfaceICP(ICPLoop):
     def unscaled(self) -> bool:
         return super().unscaled() or self.normal_radius is None
 
+    def target_normals(self, target: PointCloud, index: BuiltIndex) -> Normals:
+        """The target's normals as this registrar's parameters find them: the cloud's own, else PCA over its
+        neighbours in ``index`` (normal_neighbours, normal_radius, normal_min_neighbours).  A variant's ``prepare``
+        returns them."""
+        return target_normals(target, index, *self._neighbourhood())
+
     def _neighbourhood(self) -> tuple[int, float | None, int]:
         """(most neighbours, radius or None, fewest neighbours), as target_normals takes them."""
         radius = None if self.normal_radius is None or math.isinf(self.normal_radius) else float(self.normal_radius)

@@ -153,7 +153,9 @@ def test_an_index_breaking_its_contract_is_named(how, message):
 
 
 @pytest.mark.parametrize("kwargs, message", [({"seed": -1}, "seed"), ({"seed": 1.5}, "seed"),
-                                             ({"initial": np.eye(4)}, "initial: expected a RigidTransform")])
+                                             ({"initial": "eye"}, "initial: expected a RigidTransform or a 4 x 4"),
+                                             ({"initial": np.diag([2.0, 2.0, 2.0, 1.0])},
+                                              "initial: transform: rotation block is not orthonormal")])
 def test_pipeline_run_arguments_are_checked(kwargs, message):
     cloud = PointCloud(np.random.default_rng(0).normal(size=(50, 3)))
     with pytest.raises(InputError, match=message):

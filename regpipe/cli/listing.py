@@ -46,9 +46,9 @@ def cmd_plugins(args) -> int:
     components = [r for r in rows if r["status"] == "ok"]
     tables.show(
         console, "regpipe components (a name several distributions provide is spelt DIST:NAME)",
-        ["kind", "name", "what it is", "parameters: type = default  (doc)", tables.Column("distribution", 1)],
-        [[r["kind"], _shown_name(r), _first_line(r["doc"]) or "-",
-          "\n".join(_parameter_line(q) for q in r["parameters"]) or "-",
+        ["kind", "name", "what it is; parameters: type = default  (doc)", tables.Column("distribution", 1)],
+        [[r["kind"], _shown_name(r),
+          "\n".join([_first_line(r["doc"]) or "-"] + [_parameter_line(q) for q in r["parameters"]]),
           f"{r['distribution'] or r['plugin']} {r['version'] or ''}".strip()] for r in components], wide=args.wide)
     broken = [r for r in rows if r["status"] == "broken"]
     if broken:

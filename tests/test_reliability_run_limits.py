@@ -6,6 +6,7 @@ often enough (RANSAC in batches, brute-force queries in bounded batches) that Ct
 RANSAC of 2^62 iterations within a second.
 """
 
+import json
 import signal
 import subprocess
 import sys
@@ -58,6 +59,8 @@ def test_cli_native_crashes_and_time_limits(noise):
         "abort": ["run", noise, noise, "--registrar", "run-abort", "--json"],
         "limit": ["run", SCAN, noise, "--coarse", ENDLESS, "--time-limit", "5"],
         "limit-bad": ["run", SCAN, noise, "--time-limit", "0"],
+        "unpicklable": ["run", noise, noise, "--registrar", "run-unpicklable", "--json"],
+        "unpicklable-limit": ["run", noise, noise, "--registrar", "run-unpicklable", "--time-limit", "60"],
     }
     start = time.perf_counter()
     done = run_all({name: cli(*args, env=env) for name, args in cases.items()}, timeout=120)
@@ -69,6 +72,11 @@ def test_cli_native_crashes_and_time_limits(noise):
     assert error_line(done["limit"]) == ("the run took longer than --time-limit 5 s and was stopped (warm-up and "
                                          "compiling included)")
     assert "--time-limit: expected seconds, a finite number > 0, got '0'" in done["limit-bad"].stderr
+    # a part that cannot be sent to a child runs here, said; with --time-limit it cannot run at all
+    assert done["unpicklable"].returncode == 0 and json.loads(done["unpicklable"].stdout)["status"] == "ok"
+    assert "without crash isolation: its parts cannot be sent to a child process" in done["unpicklable"].stderr
+    assert "--time-limit runs the pipeline in a child process, and its parts cannot be sent" in \
+        error_line(done["unpicklable-limit"])
 
 
 @pytest.mark.slow

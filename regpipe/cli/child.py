@@ -36,6 +36,17 @@ def plugin_parts(pipeline) -> list[tuple[str, Any]]:
     return [(role, part) for role, part in parts if part is not None and not is_own(part)]
 
 
+def picklable(pipeline) -> str | None:
+    """None when ``pipeline`` can be sent to a child process, else why not (a part holding a lambda, a handle)."""
+    import pickle
+
+    try:
+        pickle.dumps(pipeline)
+    except Exception as exc:  # noqa: BLE001 - any failure to pickle is the answer
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
 def run_in_child(pipeline, source, target, *, initial, ground_truth, seed, label: str, on_compiling, on_warmed,
                  time_limit_s: float | None, debug: bool = False):
     """``(pipeline.run(...), the warm-up's Watch)``, run in a spawned child; a crash of the child, or a run past

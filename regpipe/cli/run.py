@@ -44,8 +44,17 @@ def cmd_run(args) -> int:
     if truth is None and args.fail_on_miss:
         raise UsageError("--fail-on-miss needs ground truth: --ground-truth FILE, or two datasets whose poses are "
                          "known (dataset:stanford-bunny-scans/...)")
+    isolate = args.time_limit is not None or bool(child.plugin_parts(pipeline))  # native code may crash
+    why_not = child.picklable(pipeline) if isolate else None
+    if why_not is not None:
+        if args.time_limit is not None:
+            raise UsageError(f"--time-limit runs the pipeline in a child process, and its parts cannot be sent to "
+                             f"one ({why_not})")
+        print(f"regpipe: note: running the pipeline in this process, without crash isolation: its parts cannot be "
+              f"sent to a child process ({why_not})", file=sys.stderr)
+        isolate = False
     # stderr, so that --json's stdout stays the record: a line when numba starts compiling, one when that is done
-    if args.time_limit is not None or child.plugin_parts(pipeline):  # native code may crash: not this process
+    if isolate:
         report, warmed = child.run_in_child(pipeline, source, target, initial=initial, ground_truth=truth,
                                             seed=args.seed, label=_warmup_label(pipeline), on_compiling=_say_compiling,
                                             on_warmed=_say_compiled, time_limit_s=args.time_limit,

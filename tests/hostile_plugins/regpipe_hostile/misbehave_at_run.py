@@ -89,6 +89,13 @@ class Warns(_Registrar):
         warnings.warn("a library's warning, on two\nlines", UserWarning)
 
 
+class Unpicklable(_Registrar):
+    """Holds a lambda: it cannot be sent to another process."""
+
+    def __init__(self):
+        self.act = lambda: None
+
+
 class Segfaults(_Registrar):
     """Native code that dereferences a null pointer, as a crashing adapter's library would."""
 
@@ -126,7 +133,7 @@ class UnboundedIndex:
 REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit": GeneratorExits,
               "run-interrupt": Interrupts, "run-prints": Prints, "run-thread": LeavesAThread,
               "run-nan-matrix": NanMatrix, "run-divides": Divides, "run-warns": Warns,
-              "run-segfault": Segfaults, "run-abort": Aborts}
+              "run-segfault": Segfaults, "run-abort": Aborts, "run-unpicklable": Unpicklable}
 
 
 @regpipe.hookimpl

@@ -16,7 +16,7 @@ import inspect
 import numpy as np
 
 from regpipe.errors import InputError, PluginError
-from regpipe.plugin_calls import GuardedIndex, described
+from regpipe.plugin_calls import GuardedIndex, described, is_own
 
 
 def check_points(points: np.ndarray, what: str) -> np.ndarray:
@@ -77,9 +77,10 @@ def nearest(index, points: np.ndarray, max_distance: float | None = None, hint: 
     """``index.query(points, max_distance, hint=hint)``, its answer checked: (distances, C-contiguous int64 rows).
 
     A PluginError names the index when the answer has the wrong shapes or
-    dtypes, or breaks the bound (a finite distance past ``max_distance``, a miss
-    that is not (inf, -1)): an index that ignored the bound would otherwise
-    change results unseen.  Rows outside [-1, targets) are the caller's to
+    dtypes, or, for an index that is not regpipe's own (a plugin's, under the
+    pipeline's GuardedIndex), breaks the bound (a finite distance past
+    ``max_distance``, a miss that is not (inf, -1)): an index that ignored the
+    bound would otherwise change results unseen.  Rows outside [-1, targets) are the caller's to
     catch (it knows the target count; the built-in ICP does so in its single
     pass).
     """
@@ -99,6 +100,9 @@ def checked_answer(index, distances, rows, queries: int,
         raise PluginError(f"index {name} returned dtypes {distances.dtype} and {rows.dtype}, not float and int")
     distances = np.ascontiguousarray(distances, dtype=np.float64)
     rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if is_own(index) and not isinstance(index, GuardedIndex):  # regpipe's own keep the bound (their conformance
+        # checks say so): no extra pass per query
+        return distances, rows
     bound = np.inf if max_distance is None else max_distance
     missed = ~(distances <= bound) | (rows == -1)  # past the bound, inf, NaN, or said to be a miss
     if missed.any() and not (np.isposinf(distances[missed]).all() and (rows[missed] == -1).all()):

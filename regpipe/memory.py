@@ -12,7 +12,16 @@ import os
 
 from regpipe.errors import InputError
 
-__all__ = ["available_bytes", "check_fits", "gigabytes"]
+__all__ = ["address_space_used", "available_bytes", "check_fits", "gigabytes"]
+
+
+def address_space_used() -> int | None:
+    """Bytes of address space this process holds now (VmSize; Linux), or None where the platform does not say."""
+    try:
+        with open("/proc/self/status") as status:
+            return next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
+    except (OSError, ValueError, StopIteration):
+        return None
 
 
 def available_bytes() -> int | None:
@@ -30,11 +39,10 @@ def available_bytes() -> int | None:
         import resource
 
         limit = resource.getrlimit(resource.RLIMIT_AS)[0]
-        if limit != resource.RLIM_INFINITY:
-            with open("/proc/self/status") as status:
-                used = next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
+        used = address_space_used()
+        if limit != resource.RLIM_INFINITY and used is not None:
             found.append(max(limit - used, 0))
-    except (ImportError, OSError, ValueError, StopIteration):
+    except (ImportError, OSError, ValueError):
         pass
     return min(found) if found else None
 

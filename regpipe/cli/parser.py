@@ -7,7 +7,6 @@ Nothing here imports regpipe.bench up front: `regpipe run` loads none of it.  Th
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from regpipe.errors import RegpipeError
@@ -46,7 +45,7 @@ def positive_seconds(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected seconds, a number > 0, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
+    if not is_finite_positive(value):
         raise argparse.ArgumentTypeError(f"expected seconds, a finite number > 0, got {text!r}")
     return value
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from regpipe.errors import InputError, reason
 from regpipe.io.common import NORMAL_FIELDS
+from regpipe.memory import address_space_used
 
 #: Address space a decoding child may use beyond what it holds after starting, besides its points: laspy,
 #: lazrs's threads and their buffers.
@@ -80,12 +81,11 @@ def _limit_address_space(budget: int) -> None:
     """Allow this process ``budget`` bytes of address space beyond what it uses now (Linux; elsewhere, no limit)."""
     try:
         import resource
-
-        with open("/proc/self/status") as status:
-            used = next(int(line.split()[1]) * 1024 for line in status if line.startswith("VmSize:"))
-    except (ImportError, OSError, StopIteration):
+    except ImportError:
         return
-    resource.setrlimit(resource.RLIMIT_AS, (used + budget, used + budget))
+    used = address_space_used()
+    if used is not None:
+        resource.setrlimit(resource.RLIMIT_AS, (used + budget, used + budget))
 
 
 def main(argv: list[str]) -> int:

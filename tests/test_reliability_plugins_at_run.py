@@ -7,7 +7,6 @@ is provoked for real, through ``Pipeline.run`` and through ``regpipe run``.
 
 import json
 import os
-import time
 
 import numpy as np
 import pytest
@@ -132,9 +131,8 @@ def test_cli_plugins_misbehaving_at_run_time(clouds):
     cases["defaults"] = ["run", *clouds, "--json"]
     cases["warns"] = ["run", *clouds, "--registrar", "run-warns", "--json"]
     cases["warns-debug"] = ["--debug", "run", *clouds, "--registrar", "run-warns", "--json"]
-    start = time.perf_counter()
+    # the thread left sleeping for an hour must hold nothing up: a command still running at the timeout fails here
     done = run_all({name: cli(*args, env=env) for name, args in cases.items()}, timeout=120)
-    assert time.perf_counter() - start < 100  # the thread left sleeping for an hour held nothing up
     for name in ("run-exit0", "run-exit3", "run-generator-exit", "run-interrupt"):
         assert "raised" in error_line(done[name]) and "plugin code may not end the process" in error_line(done[name])
     assert error_line(done["run-nan-matrix"]).startswith("registrar NanMatrix (regpipe_hostile): transform:")

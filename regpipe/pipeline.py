@@ -210,7 +210,7 @@ class Pipeline:
             t2 = time.perf_counter()
         # with no index of the pipeline's, one k-d tree of the target serves the spacing and the score
         searched = index if index is not None else KDTreeIndex().build(sampled_target.points)
-        scale = DataScale.measure(sampled_source, sampled_target, searched)
+        scale = DataScale.measure(sampled_source, sampled_target, searched, _spacing_index(sampled_source.points))
         coarse_stage, registrar = (None if self.coarse is None else scaled(self.coarse, scale)), scaled(self.registrar, scale)
         chosen = Chosen(scale, chosen_values(self.registrar, registrar), chosen_values(self.coarse, coarse_stage))
         t_scale = time.perf_counter()
@@ -261,6 +261,14 @@ def _score(transform: RigidTransform, source: PointCloud, index, registrar: Regi
     return Score(float(close.mean()), rmse, bound, derived)
 
 
+def _spacing_index(points: np.ndarray):
+    """A compiled k-d tree of the source for its spacing (warm-kdtree: a tenth of scipy's cost on small clouds),
+    or None where its kernels are not built (DataScale.measure then builds scipy's)."""
+    from regpipe.builtins.indexes.warm_kdtree import WarmKDTreeIndex, kernels
+
+    return None if kernels is None or not len(points) else WarmKDTreeIndex().build(points)
+
+
 def _checked_build(index: NeighborIndex, points: np.ndarray):
     """The built index (a plugin's under a GuardedIndex); a PluginError naming it when its ``query`` takes no
     ``hint`` (the protocol says it must)."""
@@ -289,8 +297,11 @@ def _check_result(registrar: Registrar, result: Any) -> None:
     if not isinstance(result, RegistrationResult):
         raise PluginError(f"registrar {cls.__name__} returned a {type(result).__name__}, not a RegistrationResult")
     where = "result"
+    # regpipe's own registrars build their history from poses they checked (regpipe.kit.icp): the estimate is
+    # checked again, their history is not
+    checked = (result,) if is_own(registrar) else (result, *result.history)
     try:
-        for i, item in enumerate((result, *result.history)):
+        for i, item in enumerate(checked):
             where = "result" if i == 0 else f"history[{i - 1}]"
             attrs.validate(item)  # fitness in [0, 1], rmse finite >= 0, the types
             RigidTransform(item.transform.matrix)  # finite and rigid, on the matrix as it is stored

@@ -92,6 +92,15 @@ class RigidTransform:
         return cls(np.eye(4))
 
     @classmethod
+    def _checked(cls, matrix: np.ndarray) -> RigidTransform:
+        """A transform of a float64 4 x 4 already known to be rigid, without the checks (the ICP loop's history: its
+        poses are composed of steps it has checked itself, regpipe.kit.icp._advance); the matrix becomes read-only."""
+        matrix.setflags(write=False)
+        transform = object.__new__(cls)
+        object.__setattr__(transform, "matrix", matrix)
+        return transform
+
+    @classmethod
     def of(cls, value, what: str = "transform") -> RigidTransform:
         """``value`` as a RigidTransform: one as it is, a 4 x 4 rigid matrix (array or nested lists) made one;
         anything else is an InputError naming ``what``."""

@@ -254,6 +254,38 @@ def test_a_two_pose_cycle_stops_as_a_cycle_not_at_the_iteration_limit(pair):
     assert off.stop_reason == "max-iterations"  # 0 turns it off, with small-motion
 
 
+@pytest.mark.parametrize("step, message", [
+    (lambda: (np.diag([1.0, 1.0, 1.1]), np.zeros(3)), r"Scaling\.update returned a step whose rotation is not a rotation"),
+    (lambda: (np.diag([1.0, 1.0, -1.0]), np.zeros(3)), r"not a rotation .*a reflection"),
+    (lambda: (np.eye(3), np.array([0.0, np.nan, 0.0])), r"not a rotation .*not finite"),
+    (lambda: (np.eye(4), np.zeros(3)), r"Scaling\.update must return a 3 x 3 rotation and 3 translations, got shapes "
+                                       r"\(4, 4\) and \(3,\)"),
+    (lambda: ("turn", np.zeros(3)), r"Scaling\.update must return a 3 x 3 rotation"),
+])
+def test_an_update_that_is_not_a_rigid_step_is_the_registrars_error(pair, step, message):
+    """The loop composes poses itself and records them unchecked: so it checks each step, and names the variant."""
+    source, target, _ = pair
+
+    @attrs.frozen(kw_only=True)
+    class Scaling(kit.ICPLoop):
+        def update(self, matches):
+            return step()
+
+    with pytest.raises(PluginError, match=message):
+        Scaling(max_correspondence_distance=math.inf).register(source, target, RigidTransform.identity(),
+                                                                regpipe.create("index", "kdtree").build(target.points))
+
+
+def test_the_loops_history_poses_are_rigid_and_read_only(pair):
+    source, target, _ = pair
+    result = regpipe.create("registrar", "icp(max_iterations=5)").register(source, target)
+    for record in result.history:
+        matrix = record.transform.matrix
+        assert not matrix.flags.writeable
+        np.testing.assert_allclose(matrix[:3, :3].T @ matrix[:3, :3], np.eye(3), atol=1e-12)
+        np.testing.assert_array_equal(RigidTransform(matrix).matrix, matrix)  # the checked constructor agrees
+
+
 @pytest.mark.slow  # real scans
 def test_icp_plane_on_real_scans_stops_on_its_cycle():
     """bun000 -> bun270 from bun.conf at 3 mm: the pairs flip between two sets (the rmse alternates by 0.04 um) and

@@ -105,6 +105,56 @@ def test_point_to_plane_needs_six_pairs():
         point_to_plane_step(points, points, points / np.linalg.norm(points, axis=1, keepdims=True))
 
 
+def numpy_step(a, b, centre):
+    """The reference step: numpy's solve, scipy's rotation vector, written about the origin."""
+    from scipy.spatial.transform import Rotation
+
+    x = np.linalg.solve(a, b)
+    rotation = Rotation.from_rotvec(x[:3]).as_matrix()
+    return rotation, x[3:] + centre - rotation @ centre
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_compiled_step_agrees_with_numpy_and_scipy(seed):
+    rng = np.random.default_rng(seed)
+    jacobian = rng.normal(size=(40, 6)) * rng.uniform(0.01, 10.0, size=6)  # columns of very different sizes
+    a, b = jacobian.T @ jacobian, rng.normal(size=6) * 10.0 ** rng.uniform(-4, 0)
+    centre = rng.normal(size=3) * 100.0
+    rotation, translation = solve_linearised(a, b, centre)
+    expected_r, expected_t = numpy_step(a, b, centre)
+    np.testing.assert_allclose(rotation, expected_r, atol=1e-12)
+    np.testing.assert_allclose(translation, expected_t, atol=1e-9 * (1 + np.abs(expected_t).max()))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_conditioning_test_finds_numpys_extreme_eigenvalues(seed):
+    from regpipe.kit.alignment import _symmetric_extremes
+
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    values = 10.0 ** rng.uniform(-14, 3, size=6)  # down to 1e-17 of the largest: the tolerance's neighbourhood
+    matrix = (q * values) @ q.T
+    low, high = _symmetric_extremes((matrix + matrix.T) / 2)
+    reference = np.linalg.eigvalsh((matrix + matrix.T) / 2)
+    assert abs(high - reference[-1]) <= 1e-12 * reference[-1]
+    assert abs(low - reference[0]) <= 1e-13 * reference[-1]  # absolute accuracy, relative to the largest
+
+
+def test_a_step_from_non_finite_or_zero_sums_is_refused_not_returned():
+    for a in (np.full((6, 6), np.nan), np.zeros((6, 6))):
+        with pytest.raises(DegenerateCorrespondences, match="all correspondences coincide"):
+            solve_linearised(a, np.zeros(6), np.zeros(3))
+    with pytest.raises(DegenerateCorrespondences, match="all correspondences coincide"):
+        solve_linearised(np.eye(6), np.array([0, 0, 0, 0, 0, np.inf]), np.zeros(3))
+
+
+def test_a_singular_system_under_full_constraints_raises_as_numpy_does():
+    a = np.eye(6)
+    a[5, 5] = 0.0  # the system itself singular, though the constraints (gicp's) pin every motion
+    with pytest.raises(np.linalg.LinAlgError):
+        solve_linearised(a, np.ones(6), np.zeros(3), constraints=np.eye(6))
+
+
 # normals -------------------------------------------------------------------------------------------------------
 def test_pca_normals_of_a_plane_are_its_normal_and_covariances_are_plane_like():
     rng = np.random.default_rng(5)

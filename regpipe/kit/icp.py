@@ -36,7 +36,7 @@ from regpipe.kit.validators import at_least_one, non_negative, positive, positiv
 from regpipe.kit.threads import run_ranges
 from regpipe.protocols import BuiltIndex
 from regpipe.result import IterationRecord, RegistrationResult
-from regpipe.transform import RigidTransform
+from regpipe.transform import ORTHONORMAL_TOL, RigidTransform
 
 #: Fewest pairs that determine a rigid motion.
 MIN_PAIRS = 3
@@ -263,6 +263,7 @@ class ICPLoop:
         bound = max(end_bound, self.initial_correspondence_distance or end_bound)
         prepared = self.prepare(source, target, index)
         rotation, translation = initial.rotation.copy(), initial.translation.copy()
+        pose = initial.matrix
         # The source's centroid and covariance, moved along with it, give every update's motion without a pass
         # over the points.
         centre = src.mean(axis=0)
@@ -278,14 +279,15 @@ class ICPLoop:
                                          None if math.isinf(bound) else bound))
             hint = matches.rows
             fitness = matches.count / len(src)
-            transform = RigidTransform.from_rotation_translation(rotation, translation)
+            transform = RigidTransform._checked(pose)  # pose: composed of checked steps (_advance)
             elapsed = time.perf_counter() - start
             history.append(IterationRecord(iteration, elapsed, matches.rmse, fitness, matches.count, transform))
             return State(iteration, matches.rmse, fitness, motion, elapsed, returned), matches
 
         state, matches = measure(0)
         shrinks = 0
-        last_pose = None  # the pose before the latest update
+        last_r, last_t = rotation, translation  # the pose before the latest update (none yet: has_last False)
+        has_last = False
         stop_reason, note = None, ""
         while stop_reason is None:
             if matches.count < MIN_PAIRS:
@@ -297,11 +299,14 @@ class ICPLoop:
             except DegenerateCorrespondences as exc:
                 stop_reason, note = StopReason.DEGENERATE_CORRESPONDENCES, str(exc)
                 break
-            motion = rms_motion(step_r, step_t, rotation @ centre + translation, rotation @ spread @ rotation.T)
+            step_r, step_t = _step_arrays(step_r, step_t, name)
             before = (rotation, translation)  # the pose this update leaves: the next one may come back to it
-            rotation, translation = step_r @ rotation, step_r @ translation + step_t
-            returned = math.inf if last_pose is None else _returned(last_pose, (rotation, translation), centre, spread)
-            last_pose = before
+            rotation, translation, pose, motion, returned, deviation = _advance(
+                rotation, translation, step_r, step_t, last_r, last_t, has_last, centre, spread)
+            if not deviation <= ORTHONORMAL_TOL:
+                raise PluginError(f"{name}.update returned a step whose rotation is not a rotation (max |R^T R - I| "
+                                  f"= {deviation:.3g} of the pose it makes, or not finite, or a reflection)")
+            (last_r, last_t), has_last = before, True
             previous = state
             state, matches = measure(previous.iteration + 1, motion, returned)
             for rule in rules:
@@ -342,11 +347,90 @@ class ICPLoop:
         short.register(cloud, target, RigidTransform.identity(), reference_index(target.points))
 
 
-def _returned(then: tuple[np.ndarray, np.ndarray], now: tuple[np.ndarray, np.ndarray], centre, spread) -> float:
-    """RMS displacement of the source points between two poses (rotation, translation), from their moments."""
-    (r0, t0), (r1, t1) = then, now
-    relative = r1 @ r0.T
-    return rms_motion(relative, t1 - relative @ t0, r0 @ centre + t0, r0 @ spread @ r0.T)
+def _step_arrays(step_r, step_t, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """An update's (R, t) as float64 3 x 3 and 3 arrays, or a PluginError naming the registrar."""
+    try:
+        step_r = np.ascontiguousarray(step_r, dtype=np.float64)
+        step_t = np.ascontiguousarray(step_t, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise PluginError(f"{name}.update must return a 3 x 3 rotation and 3 translations ({exc})") from None
+    if step_r.shape != (3, 3) or step_t.shape != (3,):
+        raise PluginError(f"{name}.update must return a 3 x 3 rotation and 3 translations, got shapes "
+                          f"{step_r.shape} and {step_t.shape}")
+    return step_r, step_t
+
+
+@njit(cache=True)  # once per iteration: a dozen numpy calls on 3 x 3 matrices would cost ten times more
+def _advance(rotation, translation, step_r, step_t, last_r, last_t, has_last, centre, spread):
+    """The pose after a step and what the stopping rules need of it.
+
+    Returns (R, t and the 4 x 4 of the new pose; the step's RMS motion of the
+    source points; their RMS displacement from the pose two steps back, inf
+    without one; the new rotation's max |R^T R - I|, inf when a number is not
+    finite or the determinant is negative).  The source's moments (``centre``,
+    ``spread``, in its own frame) stand in for its points.  Plain loops: no
+    BLAS or LAPACK binding to compile.
+    """
+    new_r, new_t = _compose(step_r, step_t, rotation, translation)
+    pose = np.eye(4)
+    deviation, finite = 0.0, True
+    for r in range(3):
+        pose[r, 3] = new_t[r]
+        finite = finite and math.isfinite(new_t[r])
+        for c in range(3):
+            pose[r, c] = new_r[r, c]
+            finite = finite and math.isfinite(new_r[r, c])
+            dot = new_r[0, r] * new_r[0, c] + new_r[1, r] * new_r[1, c] + new_r[2, r] * new_r[2, c]
+            deviation = max(deviation, abs(dot - (1.0 if r == c else 0.0)))
+    if not finite or _det3(new_r) < 0.0:
+        deviation = math.inf
+    mean, moments = _moved_moments(rotation, translation, centre, spread)
+    motion = rms_motion(step_r, step_t, mean, moments)
+    returned = math.inf
+    if has_last:  # from the pose two steps back to the new one: relative = new_r last_r^T
+        relative = np.empty((3, 3))
+        for r in range(3):
+            for c in range(3):
+                relative[r, c] = new_r[r, 0] * last_r[c, 0] + new_r[r, 1] * last_r[c, 1] + new_r[r, 2] * last_r[c, 2]
+        shift = new_t.copy()
+        for r in range(3):
+            for k in range(3):
+                shift[r] -= relative[r, k] * last_t[k]
+        mean, moments = _moved_moments(last_r, last_t, centre, spread)
+        returned = rms_motion(relative, shift, mean, moments)
+    return new_r, new_t, pose, motion, returned, deviation
+
+
+@njit(cache=True)
+def _compose(step_r, step_t, rotation, translation):
+    """(step_r rotation, step_r translation + step_t): the step after the pose."""
+    out_r, out_t = np.empty((3, 3)), np.empty(3)
+    for r in range(3):
+        out_t[r] = step_t[r]
+        for c in range(3):
+            out_r[r, c] = step_r[r, 0] * rotation[0, c] + step_r[r, 1] * rotation[1, c] + step_r[r, 2] * rotation[2, c]
+            out_t[r] += step_r[r, c] * translation[c]
+    return out_r, out_t
+
+
+@njit(cache=True)
+def _moved_moments(rotation, translation, centre, spread):
+    """The mean and covariance of points with ``centre`` and ``spread`` once moved by (rotation, translation)."""
+    mean, moments, half = np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+    for r in range(3):
+        mean[r] = translation[r] + rotation[r, 0] * centre[0] + rotation[r, 1] * centre[1] + rotation[r, 2] * centre[2]
+        for c in range(3):
+            half[r, c] = rotation[r, 0] * spread[0, c] + rotation[r, 1] * spread[1, c] + rotation[r, 2] * spread[2, c]
+    for r in range(3):
+        for c in range(3):
+            moments[r, c] = half[r, 0] * rotation[c, 0] + half[r, 1] * rotation[c, 1] + half[r, 2] * rotation[c, 2]
+    return mean, moments
+
+
+@njit(cache=True)
+def _det3(m):
+    return (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+            + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
 
 
 def check_rows(index: BuiltIndex, rows: np.ndarray, targets: int) -> None:

@@ -11,6 +11,7 @@ PluginError naming the index that broke its contract.
 
 from __future__ import annotations
 
+import functools
 import inspect
 
 import numpy as np
@@ -125,6 +126,11 @@ def takes_hint(query) -> bool:
     The pipeline checks each index it builds with it (a PluginError naming the index, before any query), and so
     does the conformance check ``check_index_query_takes_hint``.
     """
+    return _takes_hint(getattr(query, "__func__", query))  # a bound method's function: one answer per class
+
+
+@functools.lru_cache(maxsize=256)
+def _takes_hint(query) -> bool:
     try:
         parameters = inspect.signature(query).parameters.values()
     except (TypeError, ValueError):

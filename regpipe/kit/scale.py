@@ -82,14 +82,15 @@ class DataScale:
         return spacings * unit if unit > 0.0 else math.inf
 
     @classmethod
-    def measure(cls, source: PointCloud, target: PointCloud, target_index=None) -> DataScale:
-        """Both spacings and the target's diagonal; ``target_index`` (built on the target) is searched
-        when given, else, as for the source, a k-d tree is built for it (regpipe.kit.kdtree)."""
+    def measure(cls, source: PointCloud, target: PointCloud, target_index=None, source_index=None) -> DataScale:
+        """Both spacings and the target's diagonal; ``target_index`` (built on the target) and ``source_index``
+        (on the source) are searched when given, else a k-d tree is built for each (regpipe.kit.kdtree)."""
         from regpipe.kit.kdtree import KDTreeIndex
 
         if target_index is None or not hasattr(target_index, "query_knn"):
             target_index = KDTreeIndex().build(target.points)
-        source_index = KDTreeIndex().build(source.points)
+        if source_index is None or not hasattr(source_index, "query_knn"):
+            source_index = KDTreeIndex().build(source.points)
         return cls(point_spacing(target.points, target_index), point_spacing(source.points, source_index),
                    target.diagonal)
 

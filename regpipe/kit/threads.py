@@ -50,7 +50,7 @@ def run_ranges(kernel: Callable[[int, int], object], total: int, *, workers: int
     slow range (a hard region of space) does not hold the others up. The first exception raised in a range is
     raised here, after every thread has stopped.
     """
-    threads = min(threads_for(workers), max(1, total // grain))
+    threads = 1 if total < 2 * grain else min(threads_for(workers), total // grain)
     if threads <= 1:
         if total > 0:
             kernel(0, total)

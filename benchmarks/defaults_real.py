@@ -42,9 +42,10 @@ Contenders:
 - regpipe with the tuned rows' voxel and nothing else: ``Pipeline(sampler="voxel(size=VOXEL)")`` (the rest from the
   data), the row to hold against the tuned Open3D ones.
 - regpipe with no parameters: ``Pipeline()`` (icp-plane, the default), and ``Pipeline(registrar="icp")`` and
-  ``Pipeline(registrar="gicp")``, no parameter of theirs given, each ``.run(source, target, initial=..., ground_truth=...)``: whatever regpipe's
-  defaults are when this runs is what is measured.  Time: the report's ``total_s`` (sampling, index build, coarse,
-  registration) less ``coarse_s``; the numba warm-up (``timings.warmup_s``) is apart and not counted.
+  ``Pipeline(registrar="gicp")``, no parameter of theirs given, each ``.run(source_points, target_points,
+  initial=...)``: whatever regpipe's defaults are when this runs is what is measured.  Time: the wall time of that
+  call (the input checks, sampling, index build, the data's scale, normals, registration and the estimate's score)
+  less the coarse stage's ``coarse_s``; the numba warm-up (``pipeline.warm_up()``) runs before it and is not counted.
 - Open3D "documented defaults" (Open3D 0.20, o3d.pipelines.registration): ``registration_icp`` and
   ``registration_generalized_icp`` have no default distance, so the ICP tutorial's ``threshold = 0.02``
   (docs/jupyter/pipelines/icp_registration.ipynb: "threshold = 0.02", point-to-point then point-to-plane with
@@ -63,7 +64,8 @@ Contenders:
 
 Every contender runs once, untimed, on the voxelised LiDAR pair before anything is timed (imports, thread pools,
 numba compilation and Open3D's first calls are not in any time).  Times are wall seconds from the numpy points to
-the estimate (conversion to each library's cloud included), the median of ``--repeats`` runs; errors are those of
+the estimate (conversion to each library's cloud included), the median of ``--repeats`` runs (in rounds: every
+contender once per round, in turn); errors are those of
 the first run: ``regpipe.metrics.pose_error`` against the case's reference (rotation error in degrees; translation
 error where the estimate puts the source centroid, in target units: metres for every case here).  References with
 a rotation block orthonormal only to ~1e-6 are projected onto SO(3) first (``orthonormal``).
@@ -270,14 +272,16 @@ def regpipe_run(kwargs: dict, voxelised: bool = False):
     def run(case: Case, start, shared: dict):
         sampler = {"sampler": f"voxel(size={case.tuned['voxel']!r})"} if voxelised else {}
         pipeline = regpipe.Pipeline(**kwargs, **sampler, **({"coarse": "fpfh-gnc"} if case.coarse else {}))
-        report = pipeline.run(case.source, case.target, initial=start, ground_truth=case.reference)
+        pipeline.warm_up()  # compiles nothing after the warm-up pass; never inside the time
+        began = time.perf_counter()  # the whole call: input checks, sampling, ..., registration and its score
+        report = pipeline.run(case.source.points, case.target.points, initial=start)
         timings = report.timings
-        extra = {"seconds": timings.total_s - (timings.coarse_s or 0.0), "coarse_s": timings.coarse_s,
+        extra = {"seconds": time.perf_counter() - began - (timings.coarse_s or 0.0), "coarse_s": timings.coarse_s,
                  "warmup_s": timings.warmup_s}
         note = f"{report.result.iterations} it, {report.result.stop_reason}"
         if report.coarse is not None:
             shared.setdefault("regpipe_coarse", (report.coarse.transform, timings.coarse_s))
-            note += f"; coarse {report.coarse_error.rotation_deg:.2f} deg"
+            note += f"; coarse {errors(report.coarse.transform, case)[0]:.2f} deg"
         return report.result.transform, note, extra
     return run
 
@@ -384,33 +388,51 @@ def start_for(library: str, case: Case, shared: dict):
 
 
 def run_case(case: Case, repeats: int, rows: list, timed: bool = True, libraries=LIBRARIES) -> None:
+    """Every contender on ``case``, the repeats in rounds (each round runs every contender once, in turn), so load
+    that drifts during the case falls on all of them alike."""
     shared: dict = {}
+    runs = []  # (row, contender, start, seconds, first answer) of each contender still running
     for name, (library, contender) in CONTENDERS.items():
         if library not in libraries:
             continue
         row = {"case": case.name, "contender": name, "start": case.start if not case.coarse else
                {"regpipe": "fpfh-gnc", "open3d": "Open3D RANSAC", "small_gicp": "regpipe fpfh-gnc"}[library]}
+        rows.append(row)
         try:
             start, coarse_s = start_for(library, case, shared)
-            seconds, first = [], None
-            for _ in range(repeats if timed else 1):
+        except Exception as exc:  # a contender that refuses or fails is a row too
+            failed(row, exc)
+            continue
+        row["coarse_s"] = coarse_s
+        runs.append([row, library, contender, start, [], None])
+    for _ in range(repeats if timed else 1):
+        for run in runs:
+            row, library, contender, start, seconds, first = run
+            if "notes" in row:  # failed in an earlier round
+                continue
+            try:
                 began = time.perf_counter()
                 estimate, note, extra = contender(case, start, shared)
-                elapsed = extra.get("seconds", time.perf_counter() - began)
-                seconds.append(elapsed)
-                first = first or (estimate, note, extra)
-            estimate, note, extra = first
-            rot, trans = errors(estimate, case)
-            row.update(rotation_deg=rot, translation=trans, seconds=statistics.median(seconds),
-                       coarse_s=extra.get("coarse_s", coarse_s), notes=note, warmup_s=extra.get("warmup_s"))
-            if library == "open3d" and case.coarse:
-                row["notes"] += f"; RANSAC {errors(start, case)[0]:.2f} deg"
-            if library == "regpipe" and row["seconds"] > 60:
-                row["notes"] += "; over 60 s"
-        except Exception as exc:  # a contender that refuses or fails is a row too
-            row.update(rotation_deg=None, translation=None, seconds=None, coarse_s=None,
-                       notes=f"failed: {type(exc).__name__}: {' '.join(str(exc).split())[:120]}")
-        rows.append(row)
+                seconds.append(extra.get("seconds", time.perf_counter() - began))
+                run[5] = first or (estimate, note, extra)
+            except Exception as exc:
+                failed(row, exc)
+    for row, library, contender, start, seconds, first in runs:
+        if "notes" in row:
+            continue
+        estimate, note, extra = first
+        rot, trans = errors(estimate, case)
+        row.update(rotation_deg=rot, translation=trans, seconds=statistics.median(seconds),
+                   coarse_s=extra.get("coarse_s", row["coarse_s"]), notes=note, warmup_s=extra.get("warmup_s"))
+        if library == "open3d" and case.coarse:
+            row["notes"] += f"; RANSAC {errors(start, case)[0]:.2f} deg"
+        if library == "regpipe" and row["seconds"] > 60:
+            row["notes"] += "; over 60 s"
+
+
+def failed(row: dict, exc: Exception) -> None:
+    row.update(rotation_deg=None, translation=None, seconds=None, coarse_s=None,
+               notes=f"failed: {type(exc).__name__}: {' '.join(str(exc).split())[:120]}")
 
 
 def fmt(value, digits: str) -> str:
@@ -422,7 +444,7 @@ def markdown(rows: list) -> str:
              "|---|---|---|---:|---:|---:|---:|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['contender']} | {r['start']} | {fmt(r['rotation_deg'], '.3g')} | "
-                     f"{fmt(r['translation'], '.3g')} | {fmt(r['seconds'], '.3f')} | {fmt(r['coarse_s'], '.2f')} | "
+                     f"{fmt(r['translation'], '.3g')} | {fmt(r['seconds'], '.4g')} | {fmt(r['coarse_s'], '.2f')} | "
                      f"{r['notes']} |")
     return "\n".join(lines)
 
@@ -454,7 +476,7 @@ def comparison(together: list, apart: list) -> str:
     for r in together:
         other = alone.get((r["case"], r["contender"]))
         ratio = None if not (r["seconds"] and other) else other / r["seconds"]
-        lines.append(f"| {r['case']} | {r['contender']} | {fmt(r['seconds'], '.3f')} | {fmt(other, '.3f')} | "
+        lines.append(f"| {r['case']} | {r['contender']} | {fmt(r['seconds'], '.4g')} | {fmt(other, '.4g')} | "
                      f"{fmt(ratio, '.2f')} |")
     lines += ["", "| case | Pipeline() / Open3D p2l default, one process | separate | Pipeline(sampler=voxel) / "
                   "Open3D p2l tuned, one process | separate |", "|---|---:|---:|---:|---:|"]
@@ -529,6 +551,7 @@ def main(argv=None) -> int:
         run_case(case, args.repeats, rows, libraries=libraries)
     print()
     print(markdown(rows))
+    separate = None
     if args.separate:
         separate = separate_rows(argv or sys.argv[1:], libraries)
         print("\nThe same contenders, each library in a process of its own (fresh processes, same cases and "
@@ -537,7 +560,10 @@ def main(argv=None) -> int:
     total = time.perf_counter() - began
     print(f"\nscript wall time {total:.0f} s")
     if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "tuned": TUNED, "wall_s": total}, indent=1))
+        out = {"rows": rows, "tuned": TUNED, "wall_s": total}
+        if separate is not None:
+            out["separate_rows"] = separate
+        args.json.write_text(json.dumps(out, indent=1))
     return 0
 
 

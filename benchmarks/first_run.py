@@ -1,6 +1,6 @@
 """A new user's first run: compile (warm-up) seconds of each built-in component, and the first `regpipe run`.
 
-    python benchmarks/first_run.py [--components NAME,...] [--repeats 1] [--kernels]
+    python benchmarks/first_run.py [--components NAME,...] [--repeats 1] [--kernels] [--json OUT]
 
 Each measurement is a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new empty folder), as on a
 machine that has never run regpipe: the warm-up of one component (what the pipeline runs before timing it, see
@@ -76,12 +76,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--components", help="comma-separated specs to measure (default: all built-ins)")
     parser.add_argument("--repeats", type=int, default=1, help="cold measurements of each (medians are shown)")
+    parser.add_argument("--json", help="also write the rows to this file (what, kind, cold_s, warm_s)")
     parser.add_argument("--kernels", action="store_true",
                         help="also list each regpipe kernel's cold compile seconds (nested ones included in their caller's)")
     args = parser.parse_args()
     chosen = COMPONENTS if not args.components else [
         (kind, spec) for kind, spec in COMPONENTS if spec.split("(")[0] in args.components.split(",")]
     regpipe_cli = [sys.executable, "-m", "regpipe"]
+    rows = []
     print("| what | cold (empty cache) s | warm (cache filled) s | kernels compiled |")
     print("|---|---|---|---|")
     for kind, spec in chosen:
@@ -93,22 +95,27 @@ def main() -> None:
             cold.append(first["warm_up_s"])
             warm.append(second["warm_up_s"])
             compiled, kernels = first["compiled"], first["kernels"]
-        print(f"| {kind} `{spec}` warm-up | {sorted(cold)[len(cold) // 2]:.2f} | {sorted(warm)[len(warm) // 2]:.2f} "
-              f"| {compiled} |", flush=True)
+        rows.append({"what": f"{kind} `{spec}` warm-up", "kind": "warm-up", "cold_s": sorted(cold)[len(cold) // 2],
+                     "warm_s": sorted(warm)[len(warm) // 2], "compiled": compiled})
+        print(f"| {rows[-1]['what']} | {rows[-1]['cold_s']:.2f} | {rows[-1]['warm_s']:.2f} | {compiled} |", flush=True)
         if args.kernels and kernels:
             print("|  " + ", ".join(f"{name.rsplit('.', 1)[-1]} {s:.2f}" for name, s in kernels.items()) + " | | | |")
-    for label, command in (("`regpipe " + " ".join(FIRST_RUN) + "`", regpipe_cli + FIRST_RUN),
-                           ("`import regpipe`", [sys.executable, "-c", "import regpipe"]),
-                           ("`regpipe --help`", regpipe_cli + ["--help"]),
-                           ("`regpipe plugins`", regpipe_cli + ["plugins"])):
+    for label, kind, command in (("`regpipe " + " ".join(FIRST_RUN) + "`", "first run", regpipe_cli + FIRST_RUN),
+                                 ("`import regpipe`", "import", [sys.executable, "-c", "import regpipe"]),
+                                 ("`regpipe --help`", "help", regpipe_cli + ["--help"]),
+                                 ("`regpipe plugins`", "plugins", regpipe_cli + ["plugins"])):
         cold, warm = [], []
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as cache:
                 env = {**os.environ, "NUMBA_CACHE_DIR": cache}
                 cold.append(timed(command, env))
                 warm.append(timed(command, env))
-        print(f"| {label}, wall | {sorted(cold)[len(cold) // 2]:.2f} | {sorted(warm)[len(warm) // 2]:.2f} | |",
-              flush=True)
+        rows.append({"what": f"{label}, wall", "kind": kind, "cold_s": sorted(cold)[len(cold) // 2],
+                     "warm_s": sorted(warm)[len(warm) // 2]})
+        print(f"| {rows[-1]['what']} | {rows[-1]['cold_s']:.2f} | {rows[-1]['warm_s']:.2f} | |", flush=True)
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump({"rows": rows}, out, indent=1)
 
 
 if __name__ == "__main__":

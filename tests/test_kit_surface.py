@@ -202,3 +202,26 @@ def test_orienting_normals_towards_a_viewpoint():
     flipped = u * rng.choice([-1.0, 1.0], size=(100, 1))
     inward = orient_towards(flipped, u * 2.0, np.zeros(3))
     np.testing.assert_allclose(inward, -u)
+
+
+@pytest.mark.parametrize("index", ["kdtree", "warm-kdtree", "brute"])
+def test_target_normals_take_the_nearest_within_the_radius_and_never_fewer_than_the_least(index):
+    """The neighbourhood's definition, on a cloud with dense and sparse parts: the nearest 20, those past the
+    radius dropped, but always the nearest 10 (what a bounded search and a second one for sparse points give)."""
+    import regpipe
+    from regpipe.kit.surface import target_normals
+
+    rng = np.random.default_rng(3)
+    dense = np.c_[rng.uniform(0, 1, (3000, 2)), rng.normal(0, 1e-3, 3000)]
+    sparse = np.c_[rng.uniform(2, 4, (150, 2)), rng.normal(0, 1e-3, 150)]  # about 0.17 apart: few within 0.05
+    points = np.vstack([dense, sparse])
+    built = regpipe.create("index", index).build(points)
+    got = target_normals(regpipe.PointCloud(points), built, 20, 0.05, 10)
+    distances, rows = cKDTree(points).query(points, 20)
+    far = distances > 0.05
+    far[:, :10] = False
+    expected_vectors, expected_valid = pca_normals(points, np.where(far, -1, rows))
+    np.testing.assert_array_equal(got.valid, expected_valid)
+    cosines = np.abs(np.einsum("ij,ij->i", got.vectors, expected_vectors))
+    np.testing.assert_allclose(cosines[expected_valid], 1.0, atol=1e-9)
+    assert far[3000:, 10:].all(axis=1).mean() > 0.9  # the sparse part does take the second search

@@ -136,12 +136,17 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radiu
         raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
                          "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
     k = min(neighbours, len(target))
-    if radius is None or min_neighbours <= 0:
-        _, rows = query_knn(target.points, k, radius)
-    else:
-        distances, rows = query_knn(target.points, k)
-        far = distances > radius
-        far[:, :min(min_neighbours, k)] = False
-        rows = np.where(far, -1, rows)
+    _, rows = query_knn(target.points, k, radius)
+    least = min(min_neighbours, k)
+    if radius is not None and least > 0:
+        # A search bounded by the radius prunes from its first leaf (a third to a half of an unbounded one's
+        # cost); points with fewer than ``least`` neighbours within it then take their nearest ``least``, however
+        # far: the same neighbourhoods as the nearest k with those past the radius dropped.
+        short = np.flatnonzero(np.asarray(rows)[:, least - 1] < 0)  # rows are nearest first, -1s last
+        if len(short):
+            rows = np.array(rows, dtype=np.int64)
+            _, nearest_rows = query_knn(target.points[short], least)
+            rows[short] = -1
+            rows[short, :least] = nearest_rows
     vectors, valid = pca_normals(target.points, rows)
     return Normals(vectors, valid)

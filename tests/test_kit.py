@@ -224,7 +224,7 @@ def test_a_variant_declares_its_parameters_through_the_base_fields():
     assert params["max_iterations"].default == 30 and params["max_iterations"].doc == "iteration limit"
     assert set(params) == {"max_correspondence_distance", "initial_correspondence_distance",
                            "correspondence_spacings", "initial_correspondence_rel", "max_iterations", "relative_rmse",
-                           "relative_fitness", "min_motion_rel", "max_time_s"}
+                           "relative_fitness", "min_motion_rel", "min_motion_bound", "max_time_s"}
 
 
 def test_collinear_pairs_stop_the_loop_as_degenerate():
@@ -294,9 +294,16 @@ def test_icp_plane_on_real_scans_stops_on_its_cycle():
     target = regpipe.datasets.load("stanford-bunny-scans/bun270")
     truth = regpipe.datasets.relative_pose("bun000", "bun270")
     built = regpipe.create("index", "kdtree").build(target.points)
-    spec = "icp-plane(max_correspondence_distance=0.003, max_iterations=100, normal_radius=inf)"  # the 20 nearest
+    spec = ("icp-plane(max_correspondence_distance=0.003, max_iterations=100, normal_radius=inf, "  # the 20 nearest
+            "min_motion_bound=0)")  # the cycle is what is tested: not stopped first by its small steps
     result = regpipe.create("registrar", spec).register(source, target, truth, built)
     assert result.stop_reason == "cycle" and result.iterations < 40
+    # with the default min_motion_bound the steps of the cycle are small enough to stop on, sooner, at the same place
+    sooner = regpipe.create("registrar", spec.replace(", min_motion_bound=0", "")).register(source, target, truth,
+                                                                                            built)
+    assert sooner.stop_reason == "small-motion" and sooner.iterations < result.iterations
+    gap = regpipe.metrics.pose_error(sooner.transform, result.transform, target.diagonal, source.points.mean(axis=0))
+    assert gap.rotation_deg < 0.01 and gap.translation_rel < 1e-4
     no_cycle = regpipe.create("registrar", spec.replace(")", ", min_motion_rel=0)"))
     longer = no_cycle.register(source, target, truth, built)
     assert longer.stop_reason == "max-iterations" and longer.iterations == 100

@@ -225,3 +225,37 @@ def test_target_normals_take_the_nearest_within_the_radius_and_never_fewer_than_
     cosines = np.abs(np.einsum("ij,ij->i", got.vectors, expected_vectors))
     np.testing.assert_allclose(cosines[expected_valid], 1.0, atol=1e-9)
     assert far[3000:, 10:].all(axis=1).mean() > 0.9  # the sparse part does take the second search
+
+
+def test_the_conditioning_test_does_not_depend_on_units_or_extent():
+    """The same surface in millimetres, metres and kilometres: the balanced equations' eigenvalue ratio is one
+    number, so a free motion is found (or not) whatever the units."""
+    from regpipe.kit.alignment import balanced
+
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(500, 3)) * [1.0, 0.5, 0.2]
+    normals = rng.normal(size=(500, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    ratios = []
+    for unit in (1e-3, 1.0, 1e3):
+        s = points * unit
+        jacobian = np.hstack([np.cross(s - s.mean(axis=0), normals), normals])
+        values = np.linalg.eigvalsh(balanced(jacobian.T @ jacobian)[0])
+        ratios.append(values[0] / values[-1])
+    np.testing.assert_allclose(ratios, ratios[1], rtol=1e-9)
+
+
+def test_a_sphere_is_refused_from_its_first_step_in_any_units():
+    rng = np.random.default_rng(2)
+    points = rng.normal(size=(400, 3))
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    import regpipe
+    from regpipe import PointCloud
+
+    for radius in (1e-3, 1.0, 1e3):
+        cloud = PointCloud(points * radius, normals=points)
+        target = cloud.transformed(RigidTransform.from_rotvec([0, 0, 0.01], [0.01 * radius, 0, 0]))
+        for spec in ("icp-plane", "gicp"):
+            result = regpipe.create("registrar", spec).register(cloud, target)
+            assert result.stop_reason == "degenerate-correspondences" and result.iterations == 0
+            assert "rotation about the axis" in result.notes

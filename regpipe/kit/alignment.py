@@ -195,30 +195,35 @@ def try_fit_from_moments(source_mean, target_mean, covariance):
 
 
 #: Smallest eigenvalue of the point-to-plane normal equations, relative to the largest, below which the pairs do
-#: not determine all six degrees of freedom (a plane slides within itself, a cylinder turns about its axis).
-PLANE_CONDITION_TOL = 1e-10
+#: not determine all six degrees of freedom (a plane slides within itself, a cylinder or a sphere turns about its
+#: axis or centre).  The equations are compared with their rotation block scaled to the translation block's size
+#: (:func:`balanced`), so the ratio does not depend on the cloud's units or extent: on the real pairs of
+#: benchmarks/defaults_real.py it is 2.6e-3 or more at every iteration (a LiDAR street, scans of the Bunny,
+#: an outdoor scan), on a sphere 5e-6 from the first and falling.
+PLANE_CONDITION_TOL = 1e-5
 
 
-def free_motion(direction: np.ndarray, centre: np.ndarray) -> str:
+def free_motion(direction: np.ndarray, centre: np.ndarray, length: float = 1.0) -> str:
     """In words, the motion a linearised step's null direction (rotation vector, translation about ``centre``) is.
 
-    Rotation components count per radian, translations per unit length at the points' own distance from
-    ``centre`` being about one unit: so a direction is called a translation, a rotation or both (a screw) by
-    which part dominates, 10 to 1.
+    A turn of one radian moves the points by about ``length`` (their distance from ``centre``), so a direction is
+    called a translation, a rotation or both (a screw) by which of rotation x length and translation dominates,
+    10 to 1.
     """
     omega, v = direction[:3], direction[3:]
     turn, shift = float(np.linalg.norm(omega)), float(np.linalg.norm(v))
+    reach = turn * length
 
     def axis(u: np.ndarray) -> str:
         u = u / np.linalg.norm(u)
         u = -u if u[np.argmax(np.abs(u))] < 0 else u
         return "(" + ", ".join(f"{c:.2f}" for c in u + 0.0) + ")"
 
-    if shift > 10 * turn:
+    if shift > 10 * reach:
         return f"translation along {axis(v)}"
     through = centre + np.cross(omega, v) / turn ** 2  # the closest point of the axis to the centre
     where = "(" + ", ".join(f"{c:.3g}" for c in through + 0.0) + ")"
-    if turn > 10 * shift or abs(np.dot(omega, v)) < 0.1 * turn * shift:
+    if reach > 10 * shift or abs(np.dot(omega, v)) < 0.1 * turn * shift:
         return f"rotation about the axis {axis(omega)} through {where}"
     return f"a screw motion about {axis(omega)} through {where}"
 
@@ -240,7 +245,8 @@ def solve_linearised(
     if status == _STEP_NO_EXTENT:
         raise DegenerateCorrespondences("all correspondences coincide")
     if status == _STEP_FREE_MOTION:
-        free = free_motion(np.linalg.eigh(pinned)[1][:, 0], centre)
+        scaled, scale = balanced(pinned)  # the free direction in balanced units, then back in the points' own
+        free = free_motion(scale * np.linalg.eigh(scaled)[1][:, 0], centre, 1.0 / scale[0])
         raise DegenerateCorrespondences(f"the correspondences leave {free} free (the shared surface is a plane, "
                                         "sphere or cylinder there)")
     if status == _STEP_SINGULAR:  # pinned down, yet ``a`` itself singular (gicp's constraints differ from a)
@@ -249,6 +255,23 @@ def solve_linearised(
 
 
 _STEP_OK, _STEP_NO_EXTENT, _STEP_FREE_MOTION, _STEP_SINGULAR = 0, 1, 2, 3
+
+
+def balanced(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(D A D, D) for the 6 x 6 ``system`` A of a (rotation, translation) step: D scales the rotation rows and
+    columns by sqrt(trace of the translation block / trace of the rotation block), so that both blocks weigh alike
+    whatever the units and extent of the points (a rotation's terms grow with the squared distance from the
+    centre, a translation's do not)."""
+    scale = np.ones(6)
+    scale[:3] = _balance(system)
+    return system * scale[:, None] * scale[None, :], scale
+
+
+@njit(cache=True)
+def _balance(system) -> float:
+    rotation = system[0, 0] + system[1, 1] + system[2, 2]
+    translation = system[3, 3] + system[4, 4] + system[5, 5]
+    return math.sqrt(translation / rotation) if rotation > 0.0 and translation > 0.0 else 1.0
 
 
 @njit(cache=True)
@@ -304,7 +327,12 @@ def _linear_step(a, b, pinned, centre, tolerance):
         for j in range(n):
             if not (math.isfinite(a[i, j]) and math.isfinite(pinned[i, j])):
                 return _STEP_NO_EXTENT, rotation, translation
-    low, high = _symmetric_extremes(pinned)
+    scale = _balance(pinned)  # the rotation block scaled to the translation block's size (balanced)
+    weighed = pinned.copy()
+    for i in range(n):
+        for j in range(n):
+            weighed[i, j] *= (scale if i < 3 else 1.0) * (scale if j < 3 else 1.0)
+    low, high = _symmetric_extremes(weighed)
     if not high > 0.0:
         return _STEP_NO_EXTENT, rotation, translation
     if low <= tolerance * high:

@@ -120,11 +120,13 @@ class ICPLoop:
 
     Stops at the first of: rmse and fitness change by less than their relative
     tolerances; an update moves the source points by less than
-    ``min_motion_rel`` times the target diagonal (RMS); two updates bring them
-    back within that of where they were (a cycle); ``max_iterations``;
+    ``min_motion_rel`` times the target diagonal, or ``min_motion_bound``
+    times the end correspondence bound (RMS); two updates bring them back
+    within ``min_motion_rel`` times the diagonal of where they were (a cycle); ``max_iterations``;
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3
-    pairs, or pairs that do not determine a motion (not converged).  The
-    first three count only once the bound has shrunk to its end.
+    pairs, or pairs that do not determine a motion (not converged; checked on
+    the last pairs too when a converging rule stops the loop).  The first
+    three count only once the bound has shrunk to its end.
     """
 
     max_correspondence_distance: float | None = attrs.field(
@@ -156,6 +158,12 @@ class ICPLoop:
         validator=non_negative,
         metadata={"doc": "stop when an update moves the points less than this, or two bring them back within it "
                          "(RMS, x target diagonal)"},
+    )
+    min_motion_bound: float = attrs.field(
+        default=0.0,
+        validator=non_negative,
+        metadata={"doc": "also stop when an update moves the points less than this fraction of the end "
+                         "correspondence bound (RMS; 0: off)"},
     )
     max_time_s: float | None = attrs.field(
         default=None,
@@ -204,9 +212,13 @@ class ICPLoop:
 
     def stopping_rules(self, target: PointCloud) -> tuple:
         """The rules checked after each iteration, in order (regpipe.kit.convergence)."""
+        small = self.min_motion_rel * target.diagonal
+        end = self.max_correspondence_distance
+        if self.min_motion_bound > 0 and end is not None and math.isfinite(end):
+            small = max(small, self.min_motion_bound * end)
         rules = (
             RelativeChange(self.relative_rmse, self.relative_fitness),
-            SmallMotion(self.min_motion_rel * target.diagonal),
+            SmallMotion(small),
             Cycle(self.min_motion_rel * target.diagonal),
             MaxIterations(self.max_iterations),
         )
@@ -320,6 +332,11 @@ class ICPLoop:
                     bound = end_bound
                 shrinks += bound < wider
                 stop_reason = None
+        if stop_reason.converged:  # settled: but would the pairs it settled on determine the next step?
+            try:
+                self.update(matches)
+            except DegenerateCorrespondences as exc:  # a sphere's turn, a plane's slide: not an estimate of it
+                stop_reason, note = StopReason.DEGENERATE_CORRESPONDENCES, str(exc)
         last = history[-1]
         if shrinks:
             note = "; ".join(filter(None, [f"bound {max(end_bound, self.initial_correspondence_distance):.3g} shrunk {shrinks} "

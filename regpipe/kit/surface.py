@@ -23,12 +23,19 @@ from regpipe.kit.index_checks import index_name
 from regpipe.kit.normals import pca_normals
 from regpipe.kit.robust import KERNEL_IDS, KERNELS
 from regpipe.kit.scale import DataScale
-from regpipe.kit.validators import at_least_one, positive, positive_or_infinite
+from regpipe.kit.validators import at_least_one, non_negative, positive, positive_or_infinite
 from regpipe.protocols import BuiltIndex
 
 __all__ = ["Kernel", "Normals", "PlaneMatches", "SurfaceICP", "target_normals"]
 
 Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
+
+
+#: The surface variants' ``min_motion_bound``: a Gauss-Newton step on planes converges in a few iterations, then
+#: creeps (or flips between two sets of pairs) by less than a hundredth of a point spacing per iteration for as many
+#: again.  Measured on the real pairs of benchmarks/defaults_real.py (docs/registrars.md, "Stopping"): a third fewer
+#: iterations, the errors within 0.02 degrees.  0.3% of the data's bound (3 spacings) is 1% of a spacing.
+SURFACE_MIN_MOTION_BOUND = 0.003
 
 
 @attrs.frozen
@@ -57,6 +64,11 @@ class SurfaceICP(ICPLoop):
     ``update`` solves them.
     """
 
+    min_motion_bound: float = attrs.field(
+        default=SURFACE_MIN_MOTION_BOUND, validator=non_negative,
+        metadata={"doc": "also stop when an update moves the points less than this fraction of the end "
+                         "correspondence bound (RMS; 0: off)"},
+    )
     kernel: Kernel = attrs.field(
         default="none", validator=attrs.validators.in_(KERNELS),
         metadata={"doc": "robust kernel on each pair's residual (icp-plane: along the normal; gicp: the pair "

@@ -1,0 +1,86 @@
+"""What stopping on a small motion (``min_motion_bound``) costs in accuracy and saves in iterations, on real pairs.
+
+    REGPIPE_DATA_DIR=/path/to/stanford python benchmarks/stopping.py [--only CASES] [--registrars icp-plane,gicp,icp]
+                                                                    [--fractions 0,0.001,0.003,0.01] [--repeats 3]
+
+For each of benchmarks/defaults_real.py's cases (the identity or regpipe's coarse estimate as the start, as there;
+the Dragon needs REGPIPE_DATA_DIR) and each registrar, ``Pipeline(registrar=f"{name}(min_motion_bound=F)")`` for
+each fraction F: iterations, stop reason, the rotation and translation errors against the case's reference, and
+the wall time of ``Pipeline.run`` (median of ``--repeats``, the fractions alternating in rounds).  The first
+fraction is the baseline each row's changes are measured against.
+"""
+
+from __future__ import annotations
+
+from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import defaults_real  # noqa: E402  the cases and their references
+
+import regpipe  # noqa: E402
+
+DEFAULT_CASES = "pcl-bunny,lpm,bunny,lidar,3dmatch"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", default=DEFAULT_CASES, help=f"cases or prefixes (default {DEFAULT_CASES})")
+    parser.add_argument("--registrars", default="icp-plane,gicp,icp")
+    parser.add_argument("--fractions", default="0,0.001,0.003,0.01")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--data", type=Path,
+                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
+    args = parser.parse_args()
+    available = defaults_real.builders(args.data)
+    asked = [a.strip() for a in args.only.split(",") if a.strip()]
+    names = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
+    if "dragon" in names and not os.environ.get("REGPIPE_DATA_DIR"):
+        names.remove("dragon")
+    fractions = [float(f) for f in args.fractions.split(",")]
+    print("| case | registrar | min_motion_bound | iterations | stop | rot (deg) | trans (m) | s | vs first: iterations, "
+          "rot, s |")
+    print("|---|---|---:|---:|---|---:|---:|---:|---|")
+    summary: dict = {}  # (registrar, fraction) -> [(iterations saved, |rotation change|)]
+    for name in names:
+        case = available[name]()
+        for registrar in args.registrars.split(","):
+            pipelines = [regpipe.Pipeline(registrar=f"{registrar}(min_motion_bound={f!r})") for f in fractions]
+            for pipeline in pipelines:
+                pipeline.warm_up()
+            seconds = [[] for _ in fractions]
+            reports = [None] * len(fractions)
+            for _ in range(args.repeats):  # rounds: drifting load falls on every fraction alike
+                for i, pipeline in enumerate(pipelines):
+                    began = time.perf_counter()
+                    reports[i] = pipeline.run(case.source.points, case.target.points, initial=case.initial)
+                    seconds[i].append(time.perf_counter() - began)
+            base = None
+            for f, report, times in zip(fractions, reports, seconds):
+                rot, trans = defaults_real.errors(report.result.transform, case)
+                row = (report.result.iterations, rot, statistics.median(times))
+                base = base or row
+                change = (f"{row[0] - base[0]:+d}, {rot - base[1]:+.4f} deg, {row[2] / base[2]:.2f}x"
+                          if row is not base else "-")
+                if row is not base:
+                    summary.setdefault((registrar, f), []).append((1 - row[0] / max(base[0], 1), abs(rot - base[1])))
+                print(f"| {case.name} | {registrar} | {f:g} | {row[0]} | {report.result.stop_reason} | {rot:.4f} | "
+                      f"{trans:.5f} | {row[2]:.4g} | {change} |", flush=True)
+    print(f"\nAgainst min_motion_bound={fractions[0]:g}:")
+    for (registrar, f), changes in summary.items():
+        print(f"- {registrar}, {f:g}: median {100 * statistics.median(c[0] for c in changes):.0f}% fewer iterations, "
+              f"largest rotation change {max(c[1] for c in changes):.4f} deg over {len(changes)} cases")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

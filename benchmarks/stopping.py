@@ -1,13 +1,15 @@
-"""What stopping on a small motion (``min_motion_bound``) costs in accuracy and saves in iterations, on real pairs.
+"""What a registrar parameter of the ICP loop costs in accuracy and saves in iterations and time, on real pairs.
 
     REGPIPE_DATA_DIR=/path/to/stanford python benchmarks/stopping.py [--only CASES] [--registrars icp-plane,gicp,icp]
-                                                                    [--fractions 0,0.001,0.003,0.01] [--repeats 3]
+                                     [--parameter min_motion_bound] [--values 0,0.001,0.003,0.01] [--repeats 3]
+    ... benchmarks/stopping.py --parameter wide_points --values 0,8192
 
-For each of benchmarks/defaults_real.py's cases (the identity or regpipe's coarse estimate as the start, as there;
-the Dragon needs REGPIPE_DATA_DIR) and each registrar, ``Pipeline(registrar=f"{name}(min_motion_bound=F)")`` for
-each fraction F: iterations, stop reason, the rotation and translation errors against the case's reference, and
-the wall time of ``Pipeline.run`` (median of ``--repeats``, the fractions alternating in rounds).  The first
-fraction is the baseline each row's changes are measured against.
+For each of benchmarks/defaults_real.py's cases with a fine stage's start (the identity or regpipe's coarse
+estimate, as there; not 3dmatch-random; the Dragon needs REGPIPE_DATA_DIR) and each registrar, ``Pipeline(registrar=f"{name}({parameter}={value})")`` for
+each value: iterations, stop reason, the rotation and translation errors against the case's reference, and the
+wall time of ``Pipeline.run`` (median of ``--repeats``, the values alternating in rounds).  The first value is
+the baseline each row's changes are measured against (``min_motion_bound``: stopping on a small motion;
+``wide_points``: pairing a subset while the bound is wide).
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", default=DEFAULT_CASES, help=f"cases or prefixes (default {DEFAULT_CASES})")
     parser.add_argument("--registrars", default="icp-plane,gicp,icp")
-    parser.add_argument("--fractions", default="0,0.001,0.003,0.01")
+    parser.add_argument("--parameter", default="min_motion_bound")
+    parser.add_argument("--values", default="0,0.001,0.003,0.01")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--data", type=Path,
                         default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
@@ -46,15 +49,17 @@ def main() -> int:
     names = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
     if "dragon" in names and not os.environ.get("REGPIPE_DATA_DIR"):
         names.remove("dragon")
-    fractions = [float(f) for f in args.fractions.split(",")]
-    print("| case | registrar | min_motion_bound | iterations | stop | rot (deg) | trans (m) | s | vs first: iterations, "
+    fractions = [float(f) if "." in f or "e" in f else int(f) for f in args.values.split(",")]
+    print(f"| case | registrar | {args.parameter} | iterations | stop | rot (deg) | trans (m) | s | vs first: iterations, "
           "rot, s |")
     print("|---|---|---:|---:|---|---:|---:|---:|---|")
-    summary: dict = {}  # (registrar, fraction) -> [(iterations saved, |rotation change|)]
+    summary: dict = {}  # (registrar, value) -> [(iterations saved, |rotation change|, time ratio)]
     for name in names:
         case = available[name]()
+        if case.coarse:  # each contender brings its own coarse stage there: not a fine stage's start
+            continue
         for registrar in args.registrars.split(","):
-            pipelines = [regpipe.Pipeline(registrar=f"{registrar}(min_motion_bound={f!r})") for f in fractions]
+            pipelines = [regpipe.Pipeline(registrar=f"{registrar}({args.parameter}={f!r})") for f in fractions]
             for pipeline in pipelines:
                 pipeline.warm_up()
             seconds = [[] for _ in fractions]
@@ -72,13 +77,16 @@ def main() -> int:
                 change = (f"{row[0] - base[0]:+d}, {rot - base[1]:+.4f} deg, {row[2] / base[2]:.2f}x"
                           if row is not base else "-")
                 if row is not base:
-                    summary.setdefault((registrar, f), []).append((1 - row[0] / max(base[0], 1), abs(rot - base[1])))
+                    summary.setdefault((registrar, f), []).append((1 - row[0] / max(base[0], 1), abs(rot - base[1]),
+                                                                   row[2] / base[2]))
                 print(f"| {case.name} | {registrar} | {f:g} | {row[0]} | {report.result.stop_reason} | {rot:.4f} | "
                       f"{trans:.5f} | {row[2]:.4g} | {change} |", flush=True)
-    print(f"\nAgainst min_motion_bound={fractions[0]:g}:")
+    print(f"\nAgainst {args.parameter}={fractions[0]:g}:")
     for (registrar, f), changes in summary.items():
         print(f"- {registrar}, {f:g}: median {100 * statistics.median(c[0] for c in changes):.0f}% fewer iterations, "
-              f"largest rotation change {max(c[1] for c in changes):.4f} deg over {len(changes)} cases")
+              f"time x{statistics.median(c[2] for c in changes):.2f} (median; {min(c[2] for c in changes):.2f}-"
+              f"{max(c[2] for c in changes):.2f}), largest rotation change {max(c[1] for c in changes):.4f} deg over "
+              f"{len(changes)} cases")
     return 0
 
 

@@ -212,7 +212,7 @@ def test_a_right_signature_passes():
     ("regpipe.testing.check_registrar(component, registry=None, max_rotation_error_deg=0.5)", "keyword-only"),
     ("regpipe.kit.ICPLoop(*, max_correspondence_distance=None, initial_correspondence_distance=None, "
      "correspondence_spacings=3.0, initial_correspondence_rel=0.1, max_iterations=20, relative_rmse=1e-06, "
-     "relative_fitness=1e-06, min_motion_rel=1e-09, min_motion_bound=0.0, max_time_s=None)", "default"),
+     "relative_fitness=1e-06, min_motion_rel=1e-09, min_motion_bound=0.0, max_time_s=None, wide_points=0)", "default"),
     ("regpipe.kit.check_hint(hint: int, queries, targets)", "annotation"),
     ("regpipe.kit.best_fit_transform(source, target, weights=None) -> float", "returns"),
     ("regpipe.Component(kind, name, factory)", "parameters"),  # partial: not exact

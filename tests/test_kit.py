@@ -224,7 +224,7 @@ def test_a_variant_declares_its_parameters_through_the_base_fields():
     assert params["max_iterations"].default == 30 and params["max_iterations"].doc == "iteration limit"
     assert set(params) == {"max_correspondence_distance", "initial_correspondence_distance",
                            "correspondence_spacings", "initial_correspondence_rel", "max_iterations", "relative_rmse",
-                           "relative_fitness", "min_motion_rel", "min_motion_bound", "max_time_s"}
+                           "relative_fitness", "min_motion_rel", "min_motion_bound", "max_time_s", "wide_points"}
 
 
 def test_collinear_pairs_stop_the_loop_as_degenerate():
@@ -310,3 +310,31 @@ def test_icp_plane_on_real_scans_stops_on_its_cycle():
     # both end on one of the cycle's two poses
     gap = regpipe.metrics.pose_error(result.transform, longer.transform, target.diagonal, source.points.mean(axis=0))
     assert gap.rotation_deg < 0.05 and gap.translation_rel < 1e-3
+
+
+@pytest.mark.parametrize("spec", ["icp", "icp-plane", "gicp"])
+def test_a_wide_bound_pairs_a_strided_subset_and_the_end_bound_every_point(bunny, spec):
+    """wide_points: the iterations at a bound wider than the end one pair about that many source points (a strided
+    subset: the same every run), those at the end bound all of them; the estimate is the full one's."""
+    source = bunny  # 35,947 points
+    truth = rotated(10.0, 0.02, bunny.diagonal, seed=1)
+    target = source.transformed(truth)
+    built = regpipe.create("index", "warm-kdtree").build(target.points)
+    subset = regpipe.create("registrar", f"{spec}(wide_points=2000)")
+    every = regpipe.create("registrar", f"{spec}(wide_points=0)")
+    fast, full = subset.register(source, target, index=built), every.register(source, target, index=built)
+    assert "shrunk" in fast.notes  # it started wide
+    counts = [h.correspondences for h in fast.history]
+    assert max(counts[:2]) <= 2000 < max(counts)  # the first iterations on the subset, the last on every point
+    assert counts[-1] > 30_000 and fast.history[-1].fitness == pytest.approx(counts[-1] / len(source))
+    for result in (fast, full):
+        error = regpipe.metrics.pose_error(result.transform, truth, target.diagonal, source.points.mean(axis=0))
+        assert error.rotation_deg < 0.01 and error.translation_rel < 1e-4
+    again = subset.register(source, target, index=built)
+    np.testing.assert_array_equal(again.transform.matrix, fast.transform.matrix)  # a strided subset: no randomness
+
+
+@pytest.mark.parametrize("value", [-1, True, 2.5, "10"])
+def test_wide_points_is_a_count(value):
+    with pytest.raises(regpipe.errors.SpecError, match="wide_points"):
+        regpipe.create("registrar", f"icp-plane(wide_points={value!r})")

@@ -13,7 +13,8 @@ so do the adapters under plugins/.  By concern:
   :class:`DegenerateCorrespondences`.
 - convergence: :class:`StopReason`, :class:`State` and the rules :class:`RelativeChange`,
   :class:`SmallMotion`, :class:`Cycle`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
-- the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``),
+- the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``,
+  and ``prepared_for`` with ``wide_points_field(WIDE_POINTS)`` to pair a subset while the bound is wide),
   :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
 Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals over
@@ -37,7 +38,8 @@ _LAZY = {
     **dict.fromkeys(("DegenerateCorrespondences", "best_fit_transform", "fit_from_moments"), "regpipe.kit.alignment"),
     **dict.fromkeys(("CONVERGED_REASONS", "Cycle", "MaxIterations", "RelativeChange", "SmallMotion", "State",
                      "StopReason", "TimeBudget", "rms_motion"), "regpipe.kit.convergence"),
-    **dict.fromkeys(("ICPLoop", "MIN_PAIRS", "Matches", "Pairing", "check_rows", "move_points"), "regpipe.kit.icp"),
+    **dict.fromkeys(("ICPLoop", "MIN_PAIRS", "Matches", "Pairing", "WIDE_POINTS", "check_rows", "move_points",
+                     "wide_points_field"), "regpipe.kit.icp"),
     **dict.fromkeys(("check_hint", "check_k", "check_max_distance", "check_points", "check_target",
                      "checked_answer", "index_name", "mark_misses", "nearest", "takes_hint"),
                     "regpipe.kit.index_checks"),
@@ -70,8 +72,9 @@ def __dir__():
 __all__ = [
     "CONVERGED_REASONS", "Cycle", "DegenerateCorrespondences", "ICPLoop", "MAX_SAMPLE_POINTS", "MAX_THREADS",
     "MIN_PAIRS", "Matches", "Pairing", "MaxIterations", "RelativeChange", "SmallMotion", "State", "StopReason", "TimeBudget",
+    "WIDE_POINTS",
     "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "fraction_below_one", "index_name", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "positive_or_infinite", "rms_motion", "seed_value", "takes_hint",
-    "thread_count",
+    "thread_count", "wide_points_field",
 ]

@@ -32,7 +32,7 @@ from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, Small
                                      rms_motion)
 from regpipe.kit.index_checks import index_name, nearest
 from regpipe.kit.scale import BOUND_SPACINGS, DataScale
-from regpipe.kit.validators import at_least_one, non_negative, positive, positive_or_infinite
+from regpipe.kit.validators import at_least_one, count_or_zero, non_negative, positive, positive_or_infinite
 from regpipe.kit.threads import run_ranges
 from regpipe.protocols import BuiltIndex
 from regpipe.result import IterationRecord, RegistrationResult
@@ -44,6 +44,11 @@ MIN_PAIRS = 3
 #: the bound halves (ICPLoop.next_bound).  Measured on real pairs (docs/registrars.md): halving only at
 #: convergence runs out of iterations; following the motion closely loses a far start's pairs.
 SETTLE_FRACTION = 0.05
+#: The built-in variants' ``wide_points``: while the bound is wide the estimate is far from its end, and an even
+#: subset of this many points pulls it in as well as every point would, at a fraction of the searches' cost (a
+#: search far from the target surface costs several times one near it).  Measured on the real pairs
+#: (docs/registrars.md, "Stopping"; benchmarks/stopping.py --wide).
+WIDE_POINTS = 8192
 #: Points moved per thread at least (fewer: one thread; moving a point is a few nanoseconds).
 MOVE_GRAIN = 32_768
 
@@ -60,6 +65,14 @@ def move_points(points, rotation, translation, out):
     """out = points @ rotation.T + translation, row by row (no BLAS call, no temporaries; large clouds on threads)."""
     run_ranges(lambda first, last: _move_rows(points, rotation, translation, out, first, last), len(points),
                grain=MOVE_GRAIN)
+
+
+def wide_points_field(default: int):
+    """ICPLoop's ``wide_points`` parameter with this default: a variant whose ``prepared_for`` is right for its
+    ``prepare`` may pair a subset while the bound is wide (the built-ins default to WIDE_POINTS)."""
+    return attrs.field(default=default, validator=count_or_zero,
+                       metadata={"doc": "while the bound is wider than its end, pair only an even strided subset of "
+                                        "about this many source points (0: every point at every bound)"})
 
 
 @attrs.frozen
@@ -170,6 +183,7 @@ class ICPLoop:
         validator=positive,
         metadata={"doc": "stop after the iteration that passes this many seconds (None: no limit)"},
     )
+    wide_points: int = wide_points_field(0)
 
     uses_index = True
 
@@ -180,6 +194,14 @@ class ICPLoop:
         Runs inside the registration's time, before iteration 0.  Default: nothing.
         """
         return None
+
+    def prepared_for(self, prepared: Any, rows: slice) -> Any:
+        """``prepared`` for the source rows ``rows`` (the subset paired while the bound is wide, ``wide_points``).
+
+        Default: ``prepared`` as it is, right when it holds nothing per source point (icp-plane's target normals);
+        a variant whose ``prepare`` returns per-source-point arrays (gicp's source normals) returns their rows.
+        """
+        return prepared
 
     def match(self, pairing: Pairing) -> Matches:
         """Pair each moved source point with its nearest target point within the distance bound, then weigh."""
@@ -281,16 +303,22 @@ class ICPLoop:
         centre = src.mean(axis=0)
         spread = np.cov(src, rowvar=False, bias=True) if len(src) > 1 else np.zeros((3, 3))
         history: list[IterationRecord] = []
-        moved = np.empty_like(src)  # one buffer for every iteration's moved source
+        everything = (src, np.empty_like(src), prepared)  # one buffer for every iteration's moved source
+        paired = everything  # (source points, their moved buffer, prepared) of the points paired now
+        if bound > end_bound and 0 < self.wide_points < len(src):  # a wide bound: a strided subset will do
+            rows = slice(None, None, -(-len(src) // self.wide_points))
+            subset = np.ascontiguousarray(src[rows])
+            paired = (subset, np.empty_like(subset), self.prepared_for(prepared, rows))
         hint = None  # last iteration's answers start this iteration's searches
 
         def measure(iteration: int, motion: float = 0.0, returned: float = math.inf) -> tuple[State, Matches]:
             nonlocal hint
-            move_points(src, rotation, translation, moved)
-            matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, prepared,
+            points, moved, ready = paired
+            move_points(points, rotation, translation, moved)
+            matches = self.match(Pairing(moved, rotation, translation, dst, index, hint, ready,
                                          None if math.isinf(bound) else bound))
             hint = matches.rows
-            fitness = matches.count / len(src)
+            fitness = matches.count / len(points)
             transform = RigidTransform._checked(pose)  # pose: composed of checked steps (_advance)
             elapsed = time.perf_counter() - start
             history.append(IterationRecord(iteration, elapsed, matches.rmse, fitness, matches.count, transform))
@@ -330,6 +358,8 @@ class ICPLoop:
                 wider, bound = bound, self.next_bound(bound, previous, state, stop_reason is not None)
                 if bound < end_bound * (1 + 1e-12):
                     bound = end_bound
+                    if paired is not everything:  # at the end bound every point is paired (hints are per point)
+                        paired, hint = everything, None
                 shrinks += bound < wider
                 stop_reason = None
         if stop_reason.converged:  # settled: but would the pairs it settled on determine the next step?

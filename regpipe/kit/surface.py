@@ -18,7 +18,7 @@ import numpy as np
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError
 from regpipe.kit.alignment import solve_linearised
-from regpipe.kit.icp import ICPLoop, Matches
+from regpipe.kit.icp import WIDE_POINTS, ICPLoop, Matches, wide_points_field
 from regpipe.kit.index_checks import index_name
 from regpipe.kit.normals import pca_normals
 from regpipe.kit.robust import KERNEL_IDS, KERNELS
@@ -64,6 +64,7 @@ class SurfaceICP(ICPLoop):
     ``update`` solves them.
     """
 
+    wide_points: int = wide_points_field(WIDE_POINTS)
     min_motion_bound: float = attrs.field(
         default=SURFACE_MIN_MOTION_BOUND, validator=non_negative,
         metadata={"doc": "also stop when an update moves the points less than this fraction of the end "

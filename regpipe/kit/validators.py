@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 import math
 
 
@@ -50,6 +52,12 @@ MAX_SAMPLE_POINTS = 100_000_000
 def point_count(instance, attribute, value) -> None:
     if value is not None and not 1 <= value <= MAX_SAMPLE_POINTS:
         raise ValueError(f"parameter {attribute.name!r} must lie in [1, {MAX_SAMPLE_POINTS:,}], got {value!r}")
+
+
+def count_or_zero(instance, attribute, value) -> None:
+    """An integer >= 0 (0: off), not a bool."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"parameter {attribute.name!r} must be an integer >= 0, got {value!r}")
 
 
 def seed_value(instance, attribute, value) -> None:

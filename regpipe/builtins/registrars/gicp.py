@@ -152,6 +152,11 @@ class GeneralizedICP(SurfaceICP):
         return BothNormals(own_normals(source, *self._neighbourhood()),
                            target_normals(target, index, *self._neighbourhood()))
 
+    def prepared_for(self, prepared: BothNormals, rows: slice) -> BothNormals:
+        source = prepared.source
+        return BothNormals(Normals(np.ascontiguousarray(source.vectors[rows]), np.ascontiguousarray(source.valid[rows])),
+                           prepared.target)
+
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared
         _, rows = nearest(index, moved, pairing.bound, pairing.hint)

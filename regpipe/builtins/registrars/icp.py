@@ -18,6 +18,7 @@ from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import ICPLoop, Matches, Pairing, fit_from_moments, index_name, nearest
+from regpipe.kit.icp import WIDE_POINTS, wide_points_field
 from regpipe.kit.reduction import reduce_pairs, sum_pairs
 
 
@@ -109,6 +110,8 @@ class PointToPointICP(ICPLoop):
     ``min_motion_rel`` times the target diagonal (RMS); ``max_iterations``;
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3 correspondences or collinear ones (not converged).
     """
+
+    wide_points: int = wide_points_field(WIDE_POINTS)
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index = pairing.moved, pairing.target, pairing.index

@@ -47,7 +47,7 @@ SETTLE_FRACTION = 0.05
 #: The built-in variants' ``wide_points``: while the bound is wide the estimate is far from its end, and an even
 #: subset of this many points pulls it in as well as every point would, at a fraction of the searches' cost (a
 #: search far from the target surface costs several times one near it).  Measured on the real pairs
-#: (docs/registrars.md, "Stopping"; benchmarks/stopping.py --wide).
+#: (docs/registrars.md, "A subset while the bound is wide"; benchmarks/stopping.py --parameter wide_points).
 WIDE_POINTS = 8192
 #: Points moved per thread at least (fewer: one thread; moving a point is a few nanoseconds).
 MOVE_GRAIN = 32_768

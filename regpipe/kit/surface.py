@@ -33,8 +33,9 @@ Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
 
 #: The surface variants' ``min_motion_bound``: a Gauss-Newton step on planes converges in a few iterations, then
 #: creeps (or flips between two sets of pairs) by less than a hundredth of a point spacing per iteration for as many
-#: again.  Measured on the real pairs of benchmarks/defaults_real.py (docs/registrars.md, "Stopping"): a third fewer
-#: iterations, the errors within 0.02 degrees.  0.3% of the data's bound (3 spacings) is 1% of a spacing.
+#: again.  Measured on the real pairs of benchmarks/defaults_real.py (docs/registrars.md, "Stopping"): a median 15%
+#: fewer iterations, no rotation error moved by more than 0.014 degrees.  0.3% of the data's bound (3 spacings) is
+#: 1% of a spacing.
 SURFACE_MIN_MOTION_BOUND = 0.003
 
 

@@ -89,8 +89,7 @@ def main() -> int:
         command = [sys.executable, str(HERE / "defaults_real.py"), "--repeats", str(args.repeats), "--separate",
                    "--json", str(together_json)] + (["--only", args.only] if args.only else [])
         print("$ " + " ".join(command[1:]), flush=True)
-        done = subprocess.run(command, check=True, capture_output=True, text=True)
-        print(done.stdout, flush=True)
+        subprocess.run(command, check=True)  # its tables as it goes: several minutes
         together = json.loads(together_json.read_text())["rows"]
         apart = json.loads(together_json.read_text()).get("separate_rows", [])
         first_run = None
@@ -98,8 +97,7 @@ def main() -> int:
             first_json = Path(folder) / "first.json"
             command = [sys.executable, str(HERE / "first_run.py"), "--json", str(first_json)]
             print("$ " + " ".join(command[1:]), flush=True)
-            done = subprocess.run(command, check=True, capture_output=True, text=True)
-            print(done.stdout, flush=True)
+            subprocess.run(command, check=True)
             first_run = json.loads(first_json.read_text())["rows"]
     table, met, total = goal_table(together, apart, first_run)
     print("Goals\n")

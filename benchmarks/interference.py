@@ -23,7 +23,7 @@ ways so that drifting load falls on all of them alike; medians of ``--repeats`` 
 
 The ratio is regpipe's median over Open3D's; "vs separate" compares each way's ratio with the separate-process one
 under the same load (``one process + busy`` with ``separate + busy``: each library alone slows by its own amount
-beside a busy process, and that is not interference between them; issue 25's acceptance: one process within 10%,
+beside a busy process, and that is not interference between them; the goal: one process within 10%,
 beside a busy process within 25%).  The
 workers run with regpipe.runtime's settings (regpipe.runtime.configure, this script's first line, and
 ``import regpipe``); ``--no-passive`` runs them without (the libraries' own defaults: libgomp spins about 3 ms after

@@ -1,4 +1,4 @@
-"""What the reliability guards cost and how soon signals act: every figure of issue 26's note, rerunnable.
+"""What the reliability guards cost and how soon signals act: every figure of docs/benchmarks.md's "What the guards cost", rerunnable.
 
     python benchmarks/isolation_costs.py             # all four, warm cache, then the child cost on a cold cache
     python benchmarks/isolation_costs.py --only laz  # one of: child, laz, signals, answers

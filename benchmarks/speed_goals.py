@@ -14,7 +14,7 @@ Two measurements, each a script of its own that can also be run alone:
 - A new user's first run (benchmarks/first_run.py): each built-in's warm-up on an empty numba cache and on a filled
   one, the README's first ``regpipe run``, ``import regpipe``, ``regpipe --help`` and ``regpipe plugins``.
 
-Then one table of goals (issue 25's): regpipe / Open3D <= 0.5 on every case, in one process and in separate
+Then one table of regpipe's speed goals: regpipe / Open3D <= 0.5 on every case, in one process and in separate
 processes; the first run <= 10 s; every warm-up <= 15 s; ``import regpipe`` and ``regpipe --help`` <= 0.3 s;
 ``regpipe plugins`` <= 1.5 s.  "met" or "missed" per row, and the figure.
 """

@@ -94,7 +94,7 @@ class RigidTransform:
     @classmethod
     def _checked(cls, matrix: np.ndarray) -> RigidTransform:
         """A transform of a float64 4 x 4 already known to be rigid, without the checks (the ICP loop's history: its
-        poses are composed of steps it has checked itself, regpipe.kit.icp._advance); the matrix becomes read-only."""
+        poses are composed of steps it has checked itself, regpipe.kit._steps.advance); the matrix becomes read-only."""
         matrix.setflags(write=False)
         transform = object.__new__(cls)
         object.__setattr__(transform, "matrix", matrix)

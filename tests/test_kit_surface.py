@@ -128,13 +128,13 @@ def test_the_compiled_step_agrees_with_numpy_and_scipy(seed):
 
 @pytest.mark.parametrize("seed", range(20))
 def test_the_conditioning_test_finds_numpys_extreme_eigenvalues(seed):
-    from regpipe.kit.alignment import _symmetric_extremes
+    from regpipe.kit._steps import symmetric_extremes
 
     rng = np.random.default_rng(seed)
     q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
     values = 10.0 ** rng.uniform(-14, 3, size=6)  # down to 1e-17 of the largest: the tolerance's neighbourhood
     matrix = (q * values) @ q.T
-    low, high = _symmetric_extremes((matrix + matrix.T) / 2)
+    low, high = symmetric_extremes((matrix + matrix.T) / 2)
     reference = np.linalg.eigvalsh((matrix + matrix.T) / 2)
     assert abs(high - reference[-1]) <= 1e-12 * reference[-1]
     assert abs(low - reference[0]) <= 1e-13 * reference[-1]  # absolute accuracy, relative to the largest

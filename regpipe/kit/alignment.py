@@ -7,6 +7,8 @@ import math
 import numpy as np
 from numba import njit
 
+from regpipe.kit import _steps  # C, built by pip install: the step's 6 x 6 arithmetic
+
 #: Relative size of the second singular value of the cross-covariance below
 #: which the pairs are treated as collinear (rotation about the line undetermined).
 COLLINEAR_TOL = 1e-10
@@ -241,20 +243,17 @@ def solve_linearised(
     a, b = np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64)
     pinned = a if constraints is None else np.ascontiguousarray(constraints, dtype=np.float64)
     centre = np.ascontiguousarray(centre, dtype=np.float64)
-    status, rotation, translation = _linear_step(a, b, pinned, centre, PLANE_CONDITION_TOL)
-    if status == _STEP_NO_EXTENT:
+    status, rotation, translation = _steps.linear_step(a, b, pinned, centre, PLANE_CONDITION_TOL)
+    if status == _steps.STEP_NO_EXTENT:
         raise DegenerateCorrespondences("all correspondences coincide")
-    if status == _STEP_FREE_MOTION:
+    if status == _steps.STEP_FREE_MOTION:
         scaled, scale = balanced(pinned)  # the free direction in balanced units, then back in the points' own
         free = free_motion(scale * np.linalg.eigh(scaled)[1][:, 0], centre, 1.0 / scale[0])
         raise DegenerateCorrespondences(f"the correspondences leave {free} free (the shared surface is a plane, "
                                         "sphere or cylinder there)")
-    if status == _STEP_SINGULAR:  # pinned down, yet ``a`` itself singular (gicp's constraints differ from a)
+    if status == _steps.STEP_SINGULAR:  # pinned down, yet ``a`` itself singular (gicp's constraints differ from a)
         np.linalg.solve(a, b)  # raises LinAlgError, as any singular system does
     return rotation, translation
-
-
-_STEP_OK, _STEP_NO_EXTENT, _STEP_FREE_MOTION, _STEP_SINGULAR = 0, 1, 2, 3
 
 
 def balanced(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,122 +262,5 @@ def balanced(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     whatever the units and extent of the points (a rotation's terms grow with the squared distance from the
     centre, a translation's do not)."""
     scale = np.ones(6)
-    scale[:3] = _balance(system)
+    scale[:3] = _steps.balance(np.ascontiguousarray(system, dtype=np.float64))
     return system * scale[:, None] * scale[None, :], scale
-
-
-@njit(cache=True)
-def _balance(system) -> float:
-    rotation = system[0, 0] + system[1, 1] + system[2, 2]
-    translation = system[3, 3] + system[4, 4] + system[5, 5]
-    return math.sqrt(translation / rotation) if rotation > 0.0 and translation > 0.0 else 1.0
-
-
-@njit(cache=True)
-def _symmetric_extremes(matrix):
-    """The smallest and largest eigenvalue of a symmetric matrix (cyclic Jacobi rotations on a copy).
-
-    Jacobi's eigenvalues are accurate to rounding relative to the largest, which is what the conditioning test
-    compares against; plain loops, so no LAPACK binding is compiled and no numpy call is paid per iteration.
-    """
-    n = matrix.shape[0]
-    m = matrix.copy()
-    for _ in range(60):
-        off, scale = 0.0, 0.0
-        for p in range(n):
-            scale += m[p, p] * m[p, p]
-            for q in range(p + 1, n):
-                off += m[p, q] * m[p, q]
-        if off <= 1e-34 * scale or off == 0.0:
-            break
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = m[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (m[q, q] - m[p, p]) / (2.0 * apq)
-                t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    t = -t
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(n):  # columns p and q
-                    mkp, mkq = m[k, p], m[k, q]
-                    m[k, p] = c * mkp - s * mkq
-                    m[k, q] = s * mkp + c * mkq
-                for k in range(n):  # rows p and q
-                    mpk, mqk = m[p, k], m[q, k]
-                    m[p, k] = c * mpk - s * mqk
-                    m[q, k] = s * mpk + c * mqk
-    low, high = m[0, 0], m[0, 0]
-    for p in range(1, n):
-        low, high = min(low, m[p, p]), max(high, m[p, p])
-    return low, high
-
-
-@njit(cache=True)
-def _linear_step(a, b, pinned, centre, tolerance):
-    """(status, R, t) of one linearised step: status _STEP_OK, or why there is no step (solve_linearised)."""
-    rotation, translation = np.eye(3), np.zeros(3)
-    n = a.shape[0]
-    for i in range(n):
-        if not math.isfinite(b[i]):
-            return _STEP_NO_EXTENT, rotation, translation
-        for j in range(n):
-            if not (math.isfinite(a[i, j]) and math.isfinite(pinned[i, j])):
-                return _STEP_NO_EXTENT, rotation, translation
-    scale = _balance(pinned)  # the rotation block scaled to the translation block's size (balanced)
-    weighed = pinned.copy()
-    for i in range(n):
-        for j in range(n):
-            weighed[i, j] *= (scale if i < 3 else 1.0) * (scale if j < 3 else 1.0)
-    low, high = _symmetric_extremes(weighed)
-    if not high > 0.0:
-        return _STEP_NO_EXTENT, rotation, translation
-    if low <= tolerance * high:
-        return _STEP_FREE_MOTION, rotation, translation
-    # a x = b by Gaussian elimination with partial pivoting (LAPACK's gesv, in plain loops)
-    m, x = a.copy(), b.copy()
-    for col in range(n):
-        pivot = col
-        for row in range(col + 1, n):
-            if abs(m[row, col]) > abs(m[pivot, col]):
-                pivot = row
-        if m[pivot, col] == 0.0:
-            return _STEP_SINGULAR, rotation, translation
-        if pivot != col:
-            for k in range(n):
-                m[col, k], m[pivot, k] = m[pivot, k], m[col, k]
-            x[col], x[pivot] = x[pivot], x[col]
-        for row in range(col + 1, n):
-            f = m[row, col] / m[col, col]
-            if f != 0.0:
-                for k in range(col, n):
-                    m[row, k] -= f * m[col, k]
-                x[row] -= f * x[col]
-    for row in range(n - 1, -1, -1):
-        total = x[row]
-        for k in range(row + 1, n):
-            total -= m[row, k] * x[k]
-        x[row] = total / m[row, row]
-    rotation = rotation_from_vector(x[0], x[1], x[2])
-    for r in range(3):  # the step about the centre, written about the origin: t = x_t + c - R c
-        translation[r] = x[3 + r] + centre[r]
-        for k in range(3):
-            translation[r] -= rotation[r, k] * centre[k]
-    return _STEP_OK, rotation, translation
-
-
-@njit(cache=True)
-def rotation_from_vector(x, y, z):
-    """Rodrigues' formula: the rotation by |v| radians about v = (x, y, z)."""
-    rotation = np.eye(3)
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-300:
-        return rotation
-    x, y, z = x / angle, y / angle, z / angle
-    s, c = math.sin(angle), 1.0 - math.cos(angle)  # R = I + sin K + (1 - cos) K^2, K = [k]x
-    rotation[0, 0], rotation[0, 1], rotation[0, 2] = 1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y
-    rotation[1, 0], rotation[1, 1], rotation[1, 2] = c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x
-    rotation[2, 0], rotation[2, 1], rotation[2, 2] = c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)
-    return rotation

@@ -27,9 +27,9 @@ from numba import njit
 
 from regpipe.cloud import PointCloud
 from regpipe.errors import PluginError
+from regpipe.kit import _steps  # C, built by pip install: the pose's 3 x 3 arithmetic
 from regpipe.kit.alignment import DegenerateCorrespondences, best_fit_transform
-from regpipe.kit.convergence import (Cycle, MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget,
-                                     rms_motion)
+from regpipe.kit.convergence import Cycle, MaxIterations, RelativeChange, SmallMotion, State, StopReason, TimeBudget
 from regpipe.kit.index_checks import index_name, nearest
 from regpipe.kit.scale import BOUND_SPACINGS, DataScale
 from regpipe.kit.validators import at_least_one, count_or_zero, non_negative, positive, positive_or_infinite
@@ -319,7 +319,7 @@ class ICPLoop:
                                          None if math.isinf(bound) else bound))
             hint = matches.rows
             fitness = matches.count / len(points)
-            transform = RigidTransform._checked(pose)  # pose: composed of checked steps (_advance)
+            transform = RigidTransform._checked(pose)  # pose: composed of checked steps (_steps.advance)
             elapsed = time.perf_counter() - start
             history.append(IterationRecord(iteration, elapsed, matches.rmse, fitness, matches.count, transform))
             return State(iteration, matches.rmse, fitness, motion, elapsed, returned), matches
@@ -341,7 +341,7 @@ class ICPLoop:
                 break
             step_r, step_t = _step_arrays(step_r, step_t, name)
             before = (rotation, translation)  # the pose this update leaves: the next one may come back to it
-            rotation, translation, pose, motion, returned, deviation = _advance(
+            rotation, translation, pose, motion, returned, deviation = _steps.advance(
                 rotation, translation, step_r, step_t, last_r, last_t, has_last, centre, spread)
             if not deviation <= ORTHONORMAL_TOL:
                 raise PluginError(f"{name}.update returned a step whose rotation is not a rotation (max |R^T R - I| "
@@ -405,79 +405,6 @@ def _step_arrays(step_r, step_t, name: str) -> tuple[np.ndarray, np.ndarray]:
         raise PluginError(f"{name}.update must return a 3 x 3 rotation and 3 translations, got shapes "
                           f"{step_r.shape} and {step_t.shape}")
     return step_r, step_t
-
-
-@njit(cache=True)  # once per iteration: a dozen numpy calls on 3 x 3 matrices would cost ten times more
-def _advance(rotation, translation, step_r, step_t, last_r, last_t, has_last, centre, spread):
-    """The pose after a step and what the stopping rules need of it.
-
-    Returns (R, t and the 4 x 4 of the new pose; the step's RMS motion of the
-    source points; their RMS displacement from the pose two steps back, inf
-    without one; the new rotation's max |R^T R - I|, inf when a number is not
-    finite or the determinant is negative).  The source's moments (``centre``,
-    ``spread``, in its own frame) stand in for its points.  Plain loops: no
-    BLAS or LAPACK binding to compile.
-    """
-    new_r, new_t = _compose(step_r, step_t, rotation, translation)
-    pose = np.eye(4)
-    deviation, finite = 0.0, True
-    for r in range(3):
-        pose[r, 3] = new_t[r]
-        finite = finite and math.isfinite(new_t[r])
-        for c in range(3):
-            pose[r, c] = new_r[r, c]
-            finite = finite and math.isfinite(new_r[r, c])
-            dot = new_r[0, r] * new_r[0, c] + new_r[1, r] * new_r[1, c] + new_r[2, r] * new_r[2, c]
-            deviation = max(deviation, abs(dot - (1.0 if r == c else 0.0)))
-    if not finite or _det3(new_r) < 0.0:
-        deviation = math.inf
-    mean, moments = _moved_moments(rotation, translation, centre, spread)
-    motion = rms_motion(step_r, step_t, mean, moments)
-    returned = math.inf
-    if has_last:  # from the pose two steps back to the new one: relative = new_r last_r^T
-        relative = np.empty((3, 3))
-        for r in range(3):
-            for c in range(3):
-                relative[r, c] = new_r[r, 0] * last_r[c, 0] + new_r[r, 1] * last_r[c, 1] + new_r[r, 2] * last_r[c, 2]
-        shift = new_t.copy()
-        for r in range(3):
-            for k in range(3):
-                shift[r] -= relative[r, k] * last_t[k]
-        mean, moments = _moved_moments(last_r, last_t, centre, spread)
-        returned = rms_motion(relative, shift, mean, moments)
-    return new_r, new_t, pose, motion, returned, deviation
-
-
-@njit(cache=True)
-def _compose(step_r, step_t, rotation, translation):
-    """(step_r rotation, step_r translation + step_t): the step after the pose."""
-    out_r, out_t = np.empty((3, 3)), np.empty(3)
-    for r in range(3):
-        out_t[r] = step_t[r]
-        for c in range(3):
-            out_r[r, c] = step_r[r, 0] * rotation[0, c] + step_r[r, 1] * rotation[1, c] + step_r[r, 2] * rotation[2, c]
-            out_t[r] += step_r[r, c] * translation[c]
-    return out_r, out_t
-
-
-@njit(cache=True)
-def _moved_moments(rotation, translation, centre, spread):
-    """The mean and covariance of points with ``centre`` and ``spread`` once moved by (rotation, translation)."""
-    mean, moments, half = np.empty(3), np.empty((3, 3)), np.empty((3, 3))
-    for r in range(3):
-        mean[r] = translation[r] + rotation[r, 0] * centre[0] + rotation[r, 1] * centre[1] + rotation[r, 2] * centre[2]
-        for c in range(3):
-            half[r, c] = rotation[r, 0] * spread[0, c] + rotation[r, 1] * spread[1, c] + rotation[r, 2] * spread[2, c]
-    for r in range(3):
-        for c in range(3):
-            moments[r, c] = half[r, 0] * rotation[c, 0] + half[r, 1] * rotation[c, 1] + half[r, 2] * rotation[c, 2]
-    return mean, moments
-
-
-@njit(cache=True)
-def _det3(m):
-    return (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-            + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
 
 
 def check_rows(index: BuiltIndex, rows: np.ndarray, targets: int) -> None:

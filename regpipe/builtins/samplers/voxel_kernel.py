@@ -1,11 +1,11 @@
 """The voxel sampler's kernel: each point's cell key, then one pass hashing the keys and summing each voxel.
 
-Kept apart from basic.py so that importing the samplers does not import numba.  Small on purpose (issue 25: first
-runs in seconds): five small compiled functions and a Python driver that grows the hash table, about 2 s to compile
+Kept apart from basic.py so that importing the samplers does not import numba.  Small on purpose (a first
+run in seconds): five small compiled functions and a Python driver that grows the hash table, about 2 s to compile
 with an empty NUMBA_CACHE_DIR on the 2-core machine, loaded from numba's cache (``cache=True``) afterwards; done in
 VoxelSampler.warm_up, which the pipeline times apart.  Serial: the pass takes a few milliseconds on a 300k-point
 cloud (4-6 ms measured, against 6-22 ms for Open3D); a parallel one was not tried (2 shared cores, and numba's
-OpenMP layer is what fights Open3D's in issue 25).
+OpenMP layer is what fights Open3D's, docs/benchmarks.md "Libraries in one process").
 
 The numbers are those of the numpy path it replaced (np.unique of the combined keys, np.bincount of the
 coordinates): the same cells (``floor((p - origin) / size)``: the same IEEE operations in the same order, no

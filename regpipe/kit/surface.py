@@ -32,11 +32,12 @@ Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
 
 
 #: The surface variants' ``min_motion_bound``: a Gauss-Newton step on planes converges in a few iterations, then
-#: creeps (or flips between two sets of pairs) by less than a hundredth of a point spacing per iteration for as many
-#: again.  Measured on the real pairs of benchmarks/defaults_real.py (docs/registrars.md, "Stopping"): a median 15%
-#: fewer iterations, no rotation error moved by more than 0.014 degrees.  0.3% of the data's bound (3 spacings) is
-#: 1% of a spacing.
-SURFACE_MIN_MOTION_BOUND = 0.003
+#: creeps (or flips between two sets of pairs) by a thousandth of a point spacing or less per iteration for as many
+#: again.  Measured on the real pairs of benchmarks/defaults_real.py (docs/registrars.md, "Stopping"): a median
+#: 11% fewer iterations and no error moved by more than 0.014 degrees; at 0.003 (1% of a spacing) 15% fewer, but
+#: PCL's voxelised 400-point bunny stopped 0.55 degrees short.  0.1% of the data's bound (3 spacings) is 0.3% of a
+#: spacing.
+SURFACE_MIN_MOTION_BOUND = 0.001
 
 
 @attrs.frozen

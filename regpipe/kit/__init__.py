@@ -39,7 +39,7 @@ _LAZY = {
     **dict.fromkeys(("CONVERGED_REASONS", "Cycle", "MaxIterations", "RelativeChange", "SmallMotion", "State",
                      "StopReason", "TimeBudget", "rms_motion"), "regpipe.kit.convergence"),
     **dict.fromkeys(("ICPLoop", "MIN_PAIRS", "Matches", "Pairing", "WIDE_POINTS", "check_rows", "move_points",
-                     "wide_points_field"), "regpipe.kit.icp"),
+                     "subset_like", "wide_points_field"), "regpipe.kit.icp"),
     **dict.fromkeys(("check_hint", "check_k", "check_max_distance", "check_points", "check_target",
                      "checked_answer", "index_name", "mark_misses", "nearest", "takes_hint"),
                     "regpipe.kit.index_checks"),
@@ -76,5 +76,5 @@ __all__ = [
     "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "fraction_below_one", "index_name", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "positive_or_infinite", "rms_motion", "seed_value", "takes_hint",
-    "thread_count", "wide_points_field",
+    "subset_like", "thread_count", "wide_points_field",
 ]

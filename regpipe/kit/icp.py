@@ -67,6 +67,15 @@ def move_points(points, rotation, translation, out):
                grain=MOVE_GRAIN)
 
 
+def subset_like(array: np.ndarray, selected: np.ndarray) -> np.ndarray:
+    """``selected`` (rows of ``array``) as a C-contiguous array, read-only where ``array`` is: what a compiled
+    kernel was warmed up on stays what it gets (numba compiles a read-only and a writable array apart)."""
+    out = np.ascontiguousarray(selected)
+    if not array.flags.writeable:
+        out.setflags(write=False)
+    return out
+
+
 def wide_points_field(default: int):
     """ICPLoop's ``wide_points`` parameter with this default: a variant whose ``prepared_for`` is right for its
     ``prepare`` may pair a subset while the bound is wide (the built-ins default to WIDE_POINTS)."""
@@ -199,7 +208,8 @@ class ICPLoop:
         """``prepared`` for the source rows ``rows`` (the subset paired while the bound is wide, ``wide_points``).
 
         Default: ``prepared`` as it is, right when it holds nothing per source point (icp-plane's target normals);
-        a variant whose ``prepare`` returns per-source-point arrays (gicp's source normals) returns their rows.
+        a variant whose ``prepare`` returns per-source-point arrays (gicp's source normals) returns their rows
+        (through :func:`subset_like`, so its compiled kernels get the arrays they were warmed up on).
         """
         return prepared
 
@@ -307,7 +317,7 @@ class ICPLoop:
         paired = everything  # (source points, their moved buffer, prepared) of the points paired now
         if bound > end_bound and 0 < self.wide_points < len(src):  # a wide bound: a strided subset will do
             rows = slice(None, None, -(-len(src) // self.wide_points))
-            subset = np.ascontiguousarray(src[rows])
+            subset = subset_like(src, src[rows])
             paired = (subset, np.empty_like(subset), self.prepared_for(prepared, rows))
         hint = None  # last iteration's answers start this iteration's searches
 

@@ -24,6 +24,7 @@ from regpipe.component import Component
 from regpipe.errors import PluginError
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import Matches, Pairing, index_name, nearest
+from regpipe.kit.icp import subset_like
 from regpipe.kit.kdtree import KDTreeIndex
 from regpipe.kit.reduction import local_array, reduce_pairs, sum_pairs, upper_to_symmetric
 from regpipe.kit.robust import kernel_weight
@@ -154,8 +155,8 @@ class GeneralizedICP(SurfaceICP):
 
     def prepared_for(self, prepared: BothNormals, rows: slice) -> BothNormals:
         source = prepared.source
-        return BothNormals(Normals(np.ascontiguousarray(source.vectors[rows]), np.ascontiguousarray(source.valid[rows])),
-                           prepared.target)
+        return BothNormals(Normals(subset_like(source.vectors, source.vectors[rows]),
+                                   subset_like(source.valid, source.valid[rows])), prepared.target)
 
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared

@@ -14,7 +14,8 @@ so do the adapters under plugins/.  By concern:
 - convergence: :class:`StopReason`, :class:`State` and the rules :class:`RelativeChange`,
   :class:`SmallMotion`, :class:`Cycle`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
 - the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``,
-  and ``prepared_for`` with ``wide_points_field(WIDE_POINTS)`` to pair a subset while the bound is wide),
+  and ``prepared_for`` (rows through :func:`subset_like`) with ``wide_points_field(WIDE_POINTS)`` to pair a
+  subset while the bound is wide),
   :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
 Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals over

@@ -15,7 +15,7 @@ so do the adapters under plugins/.  By concern:
   :class:`SmallMotion`, :class:`Cycle`, :class:`MaxIterations`, :class:`TimeBudget`; :func:`rms_motion`.
 - the ICP loop: :class:`ICPLoop` (subclass it: override ``weigh``, ``update``, ``match`` or ``prepare``,
   and ``prepared_for`` (rows through :func:`subset_like`) with ``wide_points_field(WIDE_POINTS)`` to pair a
-  subset while the bound is wide),
+  subset while the bound is wide; ``min_motion_bound_field`` gives a variant its own default of that rule),
   :class:`Pairing` (what ``match`` gets), :class:`Matches` (what it returns), :func:`move_points`.
 
 Surface pieces, imported from their modules: regpipe.kit.normals (PCA normals over
@@ -40,7 +40,7 @@ _LAZY = {
     **dict.fromkeys(("CONVERGED_REASONS", "Cycle", "MaxIterations", "RelativeChange", "SmallMotion", "State",
                      "StopReason", "TimeBudget", "rms_motion"), "regpipe.kit.convergence"),
     **dict.fromkeys(("ICPLoop", "MIN_PAIRS", "Matches", "Pairing", "WIDE_POINTS", "check_rows", "move_points",
-                     "subset_like", "wide_points_field"), "regpipe.kit.icp"),
+                     "min_motion_bound_field", "subset_like", "wide_points_field"), "regpipe.kit.icp"),
     **dict.fromkeys(("check_hint", "check_k", "check_max_distance", "check_points", "check_target",
                      "checked_answer", "index_name", "mark_misses", "nearest", "takes_hint"),
                     "regpipe.kit.index_checks"),
@@ -77,5 +77,5 @@ __all__ = [
     "at_least_one", "best_fit_transform", "check_hint", "check_k", "check_max_distance", "check_points",
     "check_rows", "check_target", "checked_answer", "fit_from_moments", "fraction_below_one", "index_name", "mark_misses", "move_points", "nearest",
     "non_negative", "open_unit_interval", "point_count", "positive", "positive_or_infinite", "rms_motion", "seed_value", "takes_hint",
-    "subset_like", "thread_count", "wide_points_field",
+    "min_motion_bound_field", "subset_like", "thread_count", "wide_points_field",
 ]

@@ -182,6 +182,25 @@ cdef double _rms_motion(const double* r, const double* t, const double* mean, co
     return sqrt(squared if squared > 0.0 else 0.0)
 
 
+def rms_motion(const double[:, ::1] rotation, const double[::1] translation, const double[::1] mean,
+               const double[:, ::1] covariance) -> float:
+    """RMS of |R p + t - p| over points p with this mean and (biased) covariance (regpipe.kit.rms_motion)."""
+    cdef double r[9]
+    cdef double c[9]
+    cdef double t[3]
+    cdef double m[3]
+    cdef int i
+    if translation.shape[0] != 3 or mean.shape[0] != 3 or rotation.shape[0] != 3 or rotation.shape[1] != 3 \
+            or covariance.shape[0] != 3 or covariance.shape[1] != 3:
+        raise ValueError("rms_motion takes a 3 x 3 rotation and covariance, a translation and a mean of 3")
+    _copy3(rotation, r)
+    _copy3(covariance, c)
+    for i in range(3):
+        t[i] = translation[i]
+        m[i] = mean[i]
+    return _rms_motion(r, t, m, c)
+
+
 cdef void _moved_moments(const double* r, const double* t, const double* centre, const double* spread,
                          double* mean, double* moments) noexcept nogil:
     """The mean and covariance of points with ``centre`` and ``spread`` once moved by (r, t)."""

@@ -12,7 +12,8 @@ import math
 
 import attrs
 import numpy as np
-from numba import njit
+
+from regpipe.kit import _steps
 
 
 class StopReason(str, enum.Enum):
@@ -118,20 +119,11 @@ class TimeBudget:
         return StopReason.TIME_BUDGET if current.elapsed >= self.seconds else None
 
 
-@njit(cache=True)  # once per iteration: numpy's per-call overhead on 3 x 3 matrices would cost more
 def rms_motion(rotation: np.ndarray, translation: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> float:
     """RMS of |R p + t - p| over points p with this mean and (biased) covariance: no N x 3 temporaries.
 
-    Independent of where the origin is, unlike the size of ``t`` itself. Plain loops: no BLAS call to compile.
+    Independent of where the origin is, unlike the size of ``t`` itself.  The arithmetic is the ICP loop's own
+    (regpipe/kit/_steps.pyx, C: nothing to compile).
     """
-    squared = 0.0
-    for r in range(3):  # |(R - I) mean + t|^2 + trace((R - I) C (R - I)^T)
-        shifted = translation[r] - mean[r]
-        for c in range(3):
-            shifted += rotation[r, c] * mean[c]
-        squared += shifted * shifted
-        for c in range(3):
-            for d in range(3):
-                squared += ((rotation[r, c] - (1.0 if r == c else 0.0)) * covariance[c, d]
-                            * (rotation[r, d] - (1.0 if r == d else 0.0)))
-    return math.sqrt(max(squared, 0.0))
+    return _steps.rms_motion(*(np.ascontiguousarray(value, dtype=np.float64)
+                               for value in (rotation, translation, mean, covariance)))

@@ -76,6 +76,13 @@ def subset_like(array: np.ndarray, selected: np.ndarray) -> np.ndarray:
     return out
 
 
+def min_motion_bound_field(default: float):
+    """ICPLoop's ``min_motion_bound`` parameter with this default (the surface variants stop sooner)."""
+    return attrs.field(default=default, validator=non_negative,
+                       metadata={"doc": "also stop when an update moves the points less than this fraction of the "
+                                        "end correspondence bound (RMS; 0: off)"})
+
+
 def wide_points_field(default: int):
     """ICPLoop's ``wide_points`` parameter with this default: a variant whose ``prepared_for`` is right for its
     ``prepare`` may pair a subset while the bound is wide (the built-ins default to WIDE_POINTS)."""
@@ -181,12 +188,7 @@ class ICPLoop:
         metadata={"doc": "stop when an update moves the points less than this, or two bring them back within it "
                          "(RMS, x target diagonal)"},
     )
-    min_motion_bound: float = attrs.field(
-        default=0.0,
-        validator=non_negative,
-        metadata={"doc": "also stop when an update moves the points less than this fraction of the end "
-                         "correspondence bound (RMS; 0: off)"},
-    )
+    min_motion_bound: float = min_motion_bound_field(0.0)
     max_time_s: float | None = attrs.field(
         default=None,
         validator=positive,

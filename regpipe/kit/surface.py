@@ -18,12 +18,12 @@ import numpy as np
 from regpipe.cloud import PointCloud
 from regpipe.errors import InputError
 from regpipe.kit.alignment import solve_linearised
-from regpipe.kit.icp import WIDE_POINTS, ICPLoop, Matches, wide_points_field
+from regpipe.kit.icp import WIDE_POINTS, ICPLoop, Matches, min_motion_bound_field, wide_points_field
 from regpipe.kit.index_checks import index_name
 from regpipe.kit.normals import pca_normals
 from regpipe.kit.robust import KERNEL_IDS, KERNELS
 from regpipe.kit.scale import DataScale
-from regpipe.kit.validators import at_least_one, non_negative, positive, positive_or_infinite
+from regpipe.kit.validators import at_least_one, positive, positive_or_infinite
 from regpipe.protocols import BuiltIndex
 
 __all__ = ["Kernel", "Normals", "PlaneMatches", "SurfaceICP", "target_normals"]
@@ -67,11 +67,7 @@ class SurfaceICP(ICPLoop):
     """
 
     wide_points: int = wide_points_field(WIDE_POINTS)
-    min_motion_bound: float = attrs.field(
-        default=SURFACE_MIN_MOTION_BOUND, validator=non_negative,
-        metadata={"doc": "also stop when an update moves the points less than this fraction of the end "
-                         "correspondence bound (RMS; 0: off)"},
-    )
+    min_motion_bound: float = min_motion_bound_field(SURFACE_MIN_MOTION_BOUND)
     kernel: Kernel = attrs.field(
         default="none", validator=attrs.validators.in_(KERNELS),
         metadata={"doc": "robust kernel on each pair's residual (icp-plane: along the normal; gicp: the pair "

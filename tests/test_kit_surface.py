@@ -227,6 +227,50 @@ def test_target_normals_take_the_nearest_within_the_radius_and_never_fewer_than_
     assert far[3000:, 10:].all(axis=1).mean() > 0.9  # the sparse part does take the second search
 
 
+@pytest.mark.parametrize("index", ["kdtree", "warm-kdtree"])
+def test_normals_on_demand_are_the_eager_ones_for_the_rows_covered_and_none_elsewhere(index):
+    import regpipe
+    from regpipe.kit.surface import target_normals
+
+    rng = np.random.default_rng(5)
+    points = np.c_[rng.uniform(0, 1, (2000, 2)), rng.normal(0, 1e-3, 2000)]
+    points[1500:] *= 4.0  # a sparse part, where the radius leaves fewer than 10 and the second search runs
+    cloud, built = regpipe.PointCloud(points), regpipe.create("index", index).build(points)
+    eager = target_normals(cloud, built, 20, 0.05, 10)
+    lazy = target_normals(cloud, built, 20, 0.05, 10, on_demand=True)
+    assert not lazy.valid.any()
+    first = np.array([3, -1, 1700, 3, 42, -1])
+    assert lazy.cover(first) is lazy
+    covered = np.array([3, 42, 1700])
+    np.testing.assert_array_equal(lazy.vectors[covered], eager.vectors[covered])
+    np.testing.assert_array_equal(lazy.valid[covered], eager.valid[covered])
+    others = np.setdiff1d(np.arange(len(points)), covered)
+    assert not lazy.valid[others].any() and not lazy.vectors[others].any()
+    lazy.cover(np.arange(len(points))[::-1])  # the rest, in any order, once each
+    np.testing.assert_array_equal(lazy.vectors, eager.vectors)
+    np.testing.assert_array_equal(lazy.valid, eager.valid)
+    assert eager.cover(first) is eager  # computed at once: nothing to do
+
+
+def test_icp_plane_and_gicp_estimate_the_same_with_normals_on_demand(monkeypatch, bunny):
+    """On demand or all at once, the same normals: the same estimate and history, bit for bit."""
+    import regpipe
+    import regpipe.kit.surface as surface
+
+    turn = RigidTransform.from_rotvec(np.deg2rad(8.0) * np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2]))
+    source = bunny.points[::2] @ turn.rotation.T + [0.004, -0.002, 0.003]
+    target = bunny.points[1::2]  # other points of the surface: no pair is exact
+    for registrar in ("icp-plane", "gicp"):
+        results = []
+        for threshold in (0, 10**12):  # every target on demand; none
+            monkeypatch.setattr(surface, "ON_DEMAND_NORMALS", threshold)
+            results.append(regpipe.Pipeline(registrar=registrar).run(source, target).result)
+        on_demand, eager = results
+        assert on_demand.iterations == eager.iterations > 3
+        np.testing.assert_array_equal(on_demand.transform.matrix, eager.transform.matrix)
+        assert [h.rmse for h in on_demand.history] == [h.rmse for h in eager.history]
+
+
 def test_the_conditioning_test_does_not_depend_on_units_or_extent():
     """The same surface in millimetres, metres and kilometres: the balanced equations' eigenvalue ratio is one
     number, so a free motion is found (or not) whatever the units."""

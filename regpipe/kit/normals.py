@@ -90,22 +90,22 @@ def _pca(points, neighbours, normals, valid, first, last):
 
 
 def pca_normals(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(normals N x 3, valid N) from each point's neighbour rows (N x k, -1: none); all cores.
+    """(normals M x 3, valid M) from M neighbourhoods (M x k rows of ``points``, -1: none); all cores.
 
-    A normal is the direction of least spread of its neighbourhood: unit
-    length, arbitrary sign (see :func:`orient_towards`).  A point with fewer
-    than 3 neighbours, or all of them at one place, has none: a zero row,
-    valid False.
+    Row i of ``neighbours`` is usually point i's neighbours (M = N); a subset of the points' neighbourhoods gives
+    those points' normals alone.  A normal is the direction of least spread of its neighbourhood: unit
+    length, arbitrary sign (see :func:`orient_towards`).  A neighbourhood of fewer than 3 points, or all of
+    them at one place, has none: a zero row, valid False.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     neighbours = np.ascontiguousarray(neighbours, dtype=np.int64)
-    if neighbours.ndim != 2 or len(neighbours) != len(points):
-        raise ValueError(f"neighbours: expected {len(points)} rows of neighbour indices, got shape {neighbours.shape}")
+    if neighbours.ndim != 2:
+        raise ValueError(f"neighbours: expected rows of neighbour indices (M x k), got shape {neighbours.shape}")
     if neighbours.size and (neighbours.min() < -1 or neighbours.max() >= len(points)):
         raise ValueError(f"neighbours: rows must lie in [-1, {len(points)})")
-    normals = np.empty((len(points), 3))
-    valid = np.empty(len(points), dtype=np.bool_)
-    run_ranges(lambda first, last: _pca(points, neighbours, normals, valid, first, last), len(points), grain=4096)
+    normals = np.empty((len(neighbours), 3))
+    valid = np.empty(len(neighbours), dtype=np.bool_)
+    run_ranges(lambda first, last: _pca(points, neighbours, normals, valid, first, last), len(neighbours), grain=4096)
     return normals, valid
 
 

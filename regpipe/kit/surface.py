@@ -26,7 +26,7 @@ from regpipe.kit.scale import DataScale
 from regpipe.kit.validators import at_least_one, positive, positive_or_infinite
 from regpipe.protocols import BuiltIndex
 
-__all__ = ["Kernel", "Normals", "PlaneMatches", "SurfaceICP", "target_normals"]
+__all__ = ["ON_DEMAND_NORMALS", "Kernel", "Normals", "PlaneMatches", "SurfaceICP", "target_normals"]
 
 Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
 
@@ -38,6 +38,11 @@ Kernel = Literal["none", "huber", "cauchy", "geman-mcclure", "tukey"]
 #: PCL's voxelised 400-point bunny stopped 0.55 degrees short.  0.1% of the data's bound (3 spacings) is 0.3% of a
 #: spacing.
 SURFACE_MIN_MOTION_BOUND = 0.001
+#: Targets from this many points get their estimated normals on demand (Normals.cover) in the built-in variants:
+#: a partial overlap pairs a third to two thirds of a target (3DMatch's fragments: 35%), and each of the others'
+#: normals costs a k-NN search and a PCA for nothing.  Smaller ones get all at once: each on-demand batch costs
+#: ~0.1 ms of calls whatever its size, more than the normals it skips on a few thousand points.
+ON_DEMAND_NORMALS = 50_000
 
 
 @attrs.frozen
@@ -52,10 +57,47 @@ class PlaneMatches(Matches):
 
 @attrs.frozen
 class Normals:
-    """A target's unit normals and which of them exist (points with too few neighbours have none)."""
+    """A target's unit normals and which of them exist (points with too few neighbours have none).
+
+    Normals found on demand (``target_normals(..., on_demand=True)``) are computed only for the target rows
+    :meth:`cover` is given: on a partial overlap most of a target is never paired, and its normals would be
+    computed for nothing.  Until then a row reads as having none.
+    """
 
     vectors: np.ndarray
     valid: np.ndarray
+    pending: _Pending | None = attrs.field(default=None, repr=False, eq=False)  # None: every normal is computed
+
+    def cover(self, rows: np.ndarray) -> Normals:
+        """These normals with those of target ``rows`` (-1s ignored) computed; itself (filled in place)."""
+        if self.pending is not None:
+            self.pending.fill(self, rows)
+        return self
+
+
+@attrs.frozen(eq=False)
+class _Pending:
+    """How on-demand normals are found (target_normals' search and neighbourhood), and which already are."""
+
+    points: np.ndarray
+    query_knn: object
+    neighbours: int
+    radius: float | None
+    min_neighbours: int
+    computed: np.ndarray  # per target row
+
+    def fill(self, normals: Normals, rows: np.ndarray) -> None:
+        rows = rows[(rows >= 0) & (rows < len(self.points))]  # rows outside: the pass's own check names the index
+        rows = rows[~self.computed[rows]]
+        if not len(rows):
+            return
+        wanted = np.zeros(len(self.points), dtype=np.bool_)  # each row once, in order
+        wanted[rows] = True
+        rows = np.flatnonzero(wanted)
+        neighbourhoods = _neighbourhoods(self.points, self.points[rows], self.query_knn, self.neighbours, self.radius,
+                                         self.min_neighbours)
+        normals.vectors[rows], normals.valid[rows] = pca_normals(self.points, neighbourhoods)
+        self.computed[rows] = True
 
 
 @attrs.frozen(kw_only=True)
@@ -106,11 +148,13 @@ class SurfaceICP(ICPLoop):
     def unscaled(self) -> bool:
         return super().unscaled() or self.normal_radius is None
 
-    def target_normals(self, target: PointCloud, index: BuiltIndex) -> Normals:
+    def target_normals(self, target: PointCloud, index: BuiltIndex, *, on_demand: bool = False) -> Normals:
         """The target's normals as this registrar's parameters find them: the cloud's own, else PCA over its
         neighbours in ``index`` (normal_neighbours, normal_radius, normal_min_neighbours).  A variant's ``prepare``
-        returns them."""
-        return target_normals(target, index, *self._neighbourhood())
+        returns them.  ``on_demand`` (for targets of ON_DEMAND_NORMALS points or more; smaller ones get all at
+        once): its ``match`` calls their ``cover(rows)`` on each iteration's pairs before reading them."""
+        on_demand = on_demand and len(target) >= ON_DEMAND_NORMALS
+        return target_normals(target, index, *self._neighbourhood(), on_demand=on_demand)
 
     def _neighbourhood(self) -> tuple[int, float | None, int]:
         """(most neighbours, radius or None, fewest neighbours), as target_normals takes them."""
@@ -130,11 +174,12 @@ class SurfaceICP(ICPLoop):
 
 
 def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radius: float | None = None,
-                   min_neighbours: int = 0) -> Normals:
+                   min_neighbours: int = 0, *, on_demand: bool = False) -> Normals:
     """The target's own normals (made unit length), or PCA normals over its ``neighbours`` nearest points.
 
     With ``radius``, only neighbours within it count (Open3D's hybrid search), except that the nearest
     ``min_neighbours`` always do; a point with fewer than 3 has no normal, and its pairs are dropped.
+    ``on_demand``: estimated ones are computed as :meth:`Normals.cover` asks for them (the same normals).
     """
     if target.normals is not None:
         lengths = np.linalg.norm(target.normals, axis=1)
@@ -146,8 +191,20 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radiu
     if query_knn is None:
         raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
                          "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
-    k = min(neighbours, len(target))
-    _, rows = query_knn(target.points, k, radius)
+    points = target.points
+    if on_demand:
+        pending = _Pending(points, query_knn, neighbours, radius, min_neighbours, np.zeros(len(points), np.bool_))
+        return Normals(np.zeros((len(points), 3)), np.zeros(len(points), np.bool_), pending)
+    vectors, valid = pca_normals(points, _neighbourhoods(points, points, query_knn, neighbours, radius,
+                                                         min_neighbours))
+    return Normals(vectors, valid)
+
+
+def _neighbourhoods(points: np.ndarray, queries: np.ndarray, query_knn, neighbours: int, radius: float | None,
+                    min_neighbours: int) -> np.ndarray:
+    """Each query's neighbourhood among ``points`` as target_normals defines it: rows, nearest first, -1s last."""
+    k = min(neighbours, len(points))
+    _, rows = query_knn(queries, k, radius)
     least = min(min_neighbours, k)
     if radius is not None and least > 0:
         # A search bounded by the radius prunes from its first leaf (a third to a half of an unbounded one's
@@ -156,8 +213,7 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radiu
         short = np.flatnonzero(np.asarray(rows)[:, least - 1] < 0)  # rows are nearest first, -1s last
         if len(short):
             rows = np.array(rows, dtype=np.int64)
-            _, nearest_rows = query_knn(target.points[short], least)
+            _, nearest_rows = query_knn(queries[short], least)
             rows[short] = -1
             rows[short, :least] = nearest_rows
-    vectors, valid = pca_normals(target.points, rows)
-    return Normals(vectors, valid)
+    return rows

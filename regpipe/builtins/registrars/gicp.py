@@ -150,8 +150,8 @@ class GeneralizedICP(SurfaceICP):
     )
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> BothNormals:
-        return BothNormals(own_normals(source, *self._neighbourhood()),
-                           target_normals(target, index, *self._neighbourhood()))
+        return BothNormals(own_normals(source, *self._neighbourhood()),  # every source point is paired
+                           self.target_normals(target, index, on_demand=True))  # only the paired targets
 
     def prepared_for(self, prepared: BothNormals, rows: slice) -> BothNormals:
         source = prepared.source
@@ -161,6 +161,7 @@ class GeneralizedICP(SurfaceICP):
     def match(self, pairing: Pairing) -> Matches:
         moved, target, index, normals = pairing.moved, pairing.target, pairing.index, pairing.prepared
         _, rows = nearest(index, moved, pairing.bound, pairing.hint)
+        normals.target.cover(rows)
         centre = moved[0] if len(moved) else np.zeros(3)
         system, rhs, count, squared, constraints, bad = _gicp_system(
             moved, target, normals.source.vectors, normals.source.valid, normals.target.vectors,

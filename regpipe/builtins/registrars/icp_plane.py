@@ -25,7 +25,7 @@ from regpipe.hookspecs import hookimpl
 from regpipe.kit import Matches, Pairing, index_name, nearest
 from regpipe.kit.reduction import local_array, reduce_pairs, sum_pairs, upper_to_symmetric
 from regpipe.kit.robust import kernel_weight
-from regpipe.kit.surface import Normals, PlaneMatches, SurfaceICP, target_normals
+from regpipe.kit.surface import Normals, PlaneMatches, SurfaceICP
 from regpipe.protocols import BuiltIndex
 
 
@@ -91,11 +91,12 @@ class PointToPlaneICP(SurfaceICP):
     """
 
     def prepare(self, source: PointCloud, target: PointCloud, index: BuiltIndex) -> Normals:
-        return target_normals(target, index, *self._neighbourhood())
+        return self.target_normals(target, index, on_demand=True)  # only the paired targets' are ever computed
 
     def match(self, pairing: Pairing) -> Matches:
-        moved, target, index, prepared = pairing.moved, pairing.target, pairing.index, pairing.prepared
+        moved, target, index = pairing.moved, pairing.target, pairing.index
         _, rows = nearest(index, moved, pairing.bound, pairing.hint)
+        prepared = pairing.prepared.cover(rows)
         centre = moved[0] if len(moved) else np.zeros(3)
         system, rhs, count, squared, bad = _plane_system(
             moved, target, prepared.vectors, prepared.valid, rows, centre, *self._kernel(pairing.bound))

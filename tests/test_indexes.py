@@ -419,3 +419,30 @@ def test_warm_kdtree_answers_the_same_on_any_number_of_threads():
             np.testing.assert_array_equal(mine, alone)
     expected, _ = cKDTree(targets).query(queries, distance_upper_bound=0.05)
     np.testing.assert_array_equal(answers[1][0], expected)
+
+
+@pytest.mark.parametrize("spec", ["warm-kdtree", "warm-kdtree(leafsize=1)", "warm-kdtree(workers=1)"])
+def test_warm_kdtree_neighbourhoods_are_the_nearest_k_within_the_radius_but_never_fewer_than_the_least(spec):
+    """query_neighbourhoods' one search gives what two would: cKDTree's nearest k, those past the radius dropped
+    except the nearest ``least``; on a cloud with dense and sparse parts, with duplicates, and queries far away."""
+    rng = np.random.default_rng(12)
+    dense = rng.uniform(0, 1, (3000, 3))
+    sparse = rng.uniform(2, 6, (400, 3))
+    targets = np.vstack([dense, sparse, dense[:50]])  # 50 points twice
+    queries = np.vstack([targets[::3], rng.uniform(-1, 7, (300, 3)), [[100.0, 0.0, 0.0]]])
+    built = regpipe.create("index", spec).build(targets)
+    reference_d, reference_rows = cKDTree(targets).query(queries, 12)
+    for radius, least in ((0.1, 5), (0.1, 1), (0.5, 12), (1e-9, 3), (np.inf, 4)):
+        d, rows = built.query_neighbourhoods(queries, 12, radius, least)
+        keep = reference_d <= radius
+        keep[:, :least] = True
+        np.testing.assert_allclose(d, np.where(keep, reference_d, np.inf), rtol=1e-12, atol=0)
+        assert ((rows >= 0) == keep).all()
+        np.testing.assert_allclose(np.linalg.norm(targets[rows[keep]] - np.repeat(queries, 12, 0).reshape(
+            len(queries), 12, 3)[keep], axis=1), reference_d[keep], rtol=1e-12)  # rows at those distances (ties
+        # may swap equidistant rows)
+    assert (built.query_neighbourhoods(queries, 12, 0.1, 5)[1][3000 // 3 + 5:3400 // 3, 5:] == -1).mean() > 0.5
+    with pytest.raises(InputError):
+        built.query_neighbourhoods(queries, 0, 0.1, 5)
+    d, rows = built.query_neighbourhoods(queries[:0], 4, 0.1, 2)
+    assert d.shape == rows.shape == (0, 4)

@@ -80,7 +80,7 @@ class _Pending:
     """How on-demand normals are found (target_normals' search and neighbourhood), and which already are."""
 
     points: np.ndarray
-    query_knn: object
+    index: BuiltIndex
     neighbours: int
     radius: float | None
     min_neighbours: int
@@ -94,7 +94,7 @@ class _Pending:
         wanted = np.zeros(len(self.points), dtype=np.bool_)  # each row once, in order
         wanted[rows] = True
         rows = np.flatnonzero(wanted)
-        neighbourhoods = _neighbourhoods(self.points, self.points[rows], self.query_knn, self.neighbours, self.radius,
+        neighbourhoods = _neighbourhoods(self.points, self.points[rows], self.index, self.neighbours, self.radius,
                                          self.min_neighbours)
         normals.vectors[rows], normals.valid[rows] = pca_normals(self.points, neighbourhoods)
         self.computed[rows] = True
@@ -187,25 +187,30 @@ def target_normals(target: PointCloud, index: BuiltIndex, neighbours: int, radiu
         vectors = np.divide(target.normals, lengths[:, None], out=np.zeros_like(target.normals),
                             where=valid[:, None])
         return Normals(vectors, valid)
-    query_knn = getattr(index, "query_knn", None)
-    if query_knn is None:
+    if getattr(index, "query_knn", None) is None:
         raise InputError(f"the target has no normals and index {index_name(index)} has no query_knn "
                          "to estimate them; use an index that has (kdtree, warm-kdtree, brute, delaunay)")
     points = target.points
     if on_demand:
-        pending = _Pending(points, query_knn, neighbours, radius, min_neighbours, np.zeros(len(points), np.bool_))
+        pending = _Pending(points, index, neighbours, radius, min_neighbours, np.zeros(len(points), np.bool_))
         return Normals(np.zeros((len(points), 3)), np.zeros(len(points), np.bool_), pending)
-    vectors, valid = pca_normals(points, _neighbourhoods(points, points, query_knn, neighbours, radius,
-                                                         min_neighbours))
+    vectors, valid = pca_normals(points, _neighbourhoods(points, points, index, neighbours, radius, min_neighbours))
     return Normals(vectors, valid)
 
 
-def _neighbourhoods(points: np.ndarray, queries: np.ndarray, query_knn, neighbours: int, radius: float | None,
-                    min_neighbours: int) -> np.ndarray:
-    """Each query's neighbourhood among ``points`` as target_normals defines it: rows, nearest first, -1s last."""
+def _neighbourhoods(points: np.ndarray, queries: np.ndarray, index: BuiltIndex, neighbours: int,
+                    radius: float | None, min_neighbours: int) -> np.ndarray:
+    """Each query's neighbourhood among ``points`` as target_normals defines it: rows, nearest first, -1s last.
+
+    An index with ``query_neighbourhoods(points, k, radius, least)`` (warm-kdtree) finds them in one search;
+    any other in a search bounded by the radius and a second one for the rows it leaves short.
+    """
     k = min(neighbours, len(points))
-    _, rows = query_knn(queries, k, radius)
     least = min(min_neighbours, k)
+    one_search = getattr(index, "query_neighbourhoods", None)
+    if radius is not None and least > 0 and one_search is not None:
+        return one_search(queries, k, radius, least)[1]
+    _, rows = index.query_knn(queries, k, radius)
     if radius is not None and least > 0:
         # A search bounded by the radius prunes from its first leaf (a third to a half of an unbounded one's
         # cost); points with fewer than ``least`` neighbours within it then take their nearest ``least``, however
@@ -213,7 +218,7 @@ def _neighbourhoods(points: np.ndarray, queries: np.ndarray, query_knn, neighbou
         short = np.flatnonzero(np.asarray(rows)[:, least - 1] < 0)  # rows are nearest first, -1s last
         if len(short):
             rows = np.array(rows, dtype=np.int64)
-            _, nearest_rows = query_knn(queries[short], least)
+            _, nearest_rows = index.query_knn(queries[short], least)
             rows[short] = -1
             rows[short, :least] = nearest_rows
     return rows

@@ -336,9 +336,11 @@ cdef inline double _scan_nearest(const Tree* t, int64_t leaf, double qx, double 
 
 
 cdef inline double _scan_k(const Tree* t, int64_t leaf, double qx, double qy, double qz, double* best,
-                           int64_t* found, int k, double worst) noexcept nogil:
+                           int64_t* found, int k, int least, double bound2, double worst) noexcept nogil:
     """Offer every point of ``leaf`` to the ascending k-buffer best / found; the new pruning radius (squared).
-    The buffer's free entries hold the bound, so its k-th entry is always the radius."""
+    With ``least`` 0 the buffer's free entries hold the bound, so its k-th entry is always the radius; else they
+    hold inf, and a point past the bound is wanted only while fewer than ``least`` are nearer."""
+    cdef double reach
     cdef int64_t i
     cdef int p
     cdef int64_t lo = (leaf * t.n) >> t.depth
@@ -360,27 +362,32 @@ cdef inline double _scan_k(const Tree* t, int64_t leaf, double qx, double qy, do
             best[p] = d2
             found[p] = i
             worst = best[k - 1]
+            if least > 0:
+                reach = best[least - 1] if best[least - 1] > bound2 else bound2
+                worst = reach if reach < worst else worst
     return worst
 
 
 cdef inline double _scan(const Tree* t, int64_t leaf, double qx, double qy, double qz, double* best, int64_t* found,
-                         int k, double worst) noexcept nogil:
+                         int k, int least, double bound2, double worst) noexcept nogil:
     if k == 1:  # a constant where _search is inlined: each query kernel keeps one of the two
         return _scan_nearest(t, leaf, qx, qy, qz, best, found, worst)
-    return _scan_k(t, leaf, qx, qy, qz, best, found, k, worst)
+    return _scan_k(t, leaf, qx, qy, qz, best, found, k, least, bound2, worst)
 
 
 cdef inline void _search(const Tree* t, double qx, double qy, double qz, double bound2, int64_t start, double* best,
-                  int64_t* found, int k, int64_t* stack, double* stack_bound) noexcept nogil:
+                  int64_t* found, int k, int least, int64_t* stack, double* stack_bound) noexcept nogil:
     """The k nearest sorted rows within ``bound2`` of one query into best / found (squared distances, ascending;
-    ``bound2`` / -1 where fewer were found). Starts at leaf ``start`` (-1: the leaf cell the query is in), then
-    climbs; see warm_kdtree.py."""
+    ``bound2`` / -1 where fewer were found), and with ``least`` > 0 the nearest ``least`` however far (the free
+    entries then hold inf). Starts at leaf ``start`` (-1: the leaf cell the query is in), then climbs; see
+    warm_kdtree.py."""
     cdef int64_t internal = t.internal
     cdef int64_t node, leaf, sub, left, near, far
     cdef double worst, d_left, d_right, d_near, d_far, coordinate
+    cdef double free_entry = INFINITY if least > 0 else bound2
     cdef int top, i, dim
     for i in range(k):
-        best[i] = bound2
+        best[i] = free_entry
         found[i] = -1
     if start >= 0:
         leaf = start
@@ -391,7 +398,7 @@ cdef inline void _search(const Tree* t, double qx, double qy, double qz, double 
             coordinate = qx if dim == 0 else (qy if dim == 1 else qz)
             node = 2 * node + (1 if coordinate < t.split_value[node] else 2)
         leaf = node - internal
-    worst = _scan(t, leaf, qx, qy, qz, best, found, k, bound2)
+    worst = _scan(t, leaf, qx, qy, qz, best, found, k, least, bound2, free_entry)
     node = internal + leaf
     while node > 0 and not _inside(t.cells, node, qx, qy, qz, sqrt(worst) * (1.0 + 1e-12)):
         stack[0] = node + 1 if node & 1 else node - 1  # the sibling
@@ -426,7 +433,7 @@ cdef inline void _search(const Tree* t, double qx, double qy, double qz, double 
             # a leaf: its oriented box, tight around a flat patch, often rules it out before its points
             if sub < 0 or _oriented_distance2(t.frames, sub - internal, qx, qy, qz) >= worst:
                 continue
-            worst = _scan(t, sub - internal, qx, qy, qz, best, found, k, worst)
+            worst = _scan(t, sub - internal, qx, qy, qz, best, found, k, least, bound2, worst)
         node = (node - 1) >> 1
 
 
@@ -481,7 +488,7 @@ cdef class SearchTree:
         with nogil:
             for j in range(first, last):
                 start = t.leaf_of[hint[j]] if hinted and hint[j] >= 0 else -1
-                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, start, &best, &found, 1, stack,
+                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, start, &best, &found, 1, 0, stack,
                         stack_bound)
                 distance = sqrt(best)
                 if found >= 0 and distance <= bound:
@@ -494,9 +501,10 @@ cdef class SearchTree:
         free(stack_bound)
 
     def query_knn(self, const double[:, ::1] queries, double bound, double[:, ::1] distances, int64_t[:, ::1] rows,
-                  int64_t first, int64_t last):
+                  int64_t first, int64_t last, int least=0):
         """The k = distances.shape[1] nearest target rows of queries first..last-1 within ``bound``, nearest first
-        (inf / -1 where fewer are in reach). Each query's buffer is its own rows of the answer."""
+        (inf / -1 where fewer are in reach), and always the nearest ``least`` of them, however far. Each query's
+        buffer is its own rows of the answer."""
         cdef Tree* t = &self.t
         cdef int k = <int>distances.shape[1]
         cdef double bound2 = nextafter(bound * bound, INFINITY)
@@ -512,11 +520,11 @@ cdef class SearchTree:
             for j in range(first, last):
                 best = &distances[j, 0]
                 found = &rows[j, 0]
-                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, -1, best, found, k, stack,
+                _search(t, queries[j, 0], queries[j, 1], queries[j, 2], bound2, -1, best, found, k, least, stack,
                         stack_bound)
                 for i in range(k):
                     distance = sqrt(best[i])
-                    if found[i] >= 0 and distance <= bound:
+                    if found[i] >= 0 and (distance <= bound or i < least):
                         best[i] = distance
                         found[i] = t.order[found[i]]
                     else:

@@ -16,6 +16,10 @@ a level or two up.  The answer is exact whatever the hint was.
 ``query_knn`` searches the same way for the k nearest, with the k-th best
 distance so far as the radius that prunes subtrees and ends the climb; each
 query's k best are kept in a small sorted buffer (its rows of the answer).
+``query_neighbourhoods`` (a normal's neighbourhood: the nearest k within a
+radius, but never fewer than the nearest m) prunes at the k-th best or, while
+fewer than m lie within the radius, at the m-th: one search where a bounded
+one and a second for the short rows would be two.
 Both are one search routine (``_search``): the 1-NN query is its k = 1 case,
 with the best so far kept in a register.
 
@@ -130,6 +134,20 @@ class BuiltWarmKDTree:
         rows = np.empty((len(queries), k), dtype=np.int64)
         search = self.search.query_knn
         run_ranges(lambda first, last: search(queries, bound, distances, rows, first, last), len(queries),
+                   workers=self.index.workers, grain=256)
+        return distances, rows
+
+    def query_neighbourhoods(self, points: np.ndarray, k: int, radius: float, least: int):
+        """The nearest ``k`` of each point within ``radius``, and always its nearest ``least`` however far: M x k
+        distances (ascending) and rows, inf / -1 for the rest; one search (regpipe.kit.surface's neighbourhoods)."""
+        queries = check_points(points, "warm-kdtree query_neighbourhoods")
+        k = check_k(k)
+        bound = check_max_distance(radius)
+        least = min(check_k(least), k) if least else 0
+        distances = np.empty((len(queries), k))
+        rows = np.empty((len(queries), k), dtype=np.int64)
+        search = self.search.query_knn
+        run_ranges(lambda first, last: search(queries, bound, distances, rows, first, last, least), len(queries),
                    workers=self.index.workers, grain=256)
         return distances, rows
 

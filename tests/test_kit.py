@@ -254,6 +254,31 @@ def test_a_two_pose_cycle_stops_as_a_cycle_not_at_the_iteration_limit(pair):
     assert off.stop_reason == "max-iterations"  # 0 turns it off, with small-motion
 
 
+def test_a_cycle_counts_as_settled_within_the_small_motion_threshold(pair):
+    """Two updates that bring the points back within what min_motion_bound calls no motion are a cycle, though
+    not back exactly: pairs flipping between two sets land a hair apart each round."""
+    source, target, _ = pair
+    built = regpipe.create("index", "kdtree").build(target.points)
+    far = 10.0 * target.diagonal  # a fixed bound that keeps every pair
+
+    @attrs.frozen(kw_only=True)
+    class NearlyAlternating(kit.ICPLoop):
+        def update(self, matches):
+            turn = 0.05 if len(self.taken) % 2 == 0 else -0.05 + 1e-7  # back within ~1e-7 rad of two poses before
+            self.taken.append(turn)
+            return RigidTransform.from_rotvec([0.0, 0.0, turn]).rotation, np.zeros(3)
+
+        taken: list = attrs.field(factory=list)
+
+    common = dict(max_iterations=12, max_correspondence_distance=far)
+    settled = NearlyAlternating(min_motion_bound=1e-3, **common).register(source, target, RigidTransform.identity(),
+                                                                          built)
+    assert settled.stop_reason == "cycle" and settled.iterations == 2
+    exact_only = NearlyAlternating(min_motion_bound=0.0, **common).register(source, target,
+                                                                            RigidTransform.identity(), built)
+    assert exact_only.stop_reason == "max-iterations"  # 1e-7 rad is more than 1e-9 x the diagonal
+
+
 @pytest.mark.parametrize("step, message", [
     (lambda: (np.diag([1.0, 1.0, 1.1]), np.zeros(3)), r"Scaling\.update returned a step whose rotation is not a rotation"),
     (lambda: (np.diag([1.0, 1.0, -1.0]), np.zeros(3)), r"not a rotation .*a reflection"),

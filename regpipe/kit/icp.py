@@ -80,7 +80,7 @@ def min_motion_bound_field(default: float):
     """ICPLoop's ``min_motion_bound`` parameter with this default (the surface variants stop sooner)."""
     return attrs.field(default=default, validator=non_negative,
                        metadata={"doc": "also stop when an update moves the points less than this fraction of the "
-                                        "end correspondence bound (RMS; 0: off)"})
+                                        "end correspondence bound, or two bring them back within it (RMS; 0: off)"})
 
 
 def wide_points_field(default: int):
@@ -151,7 +151,7 @@ class ICPLoop:
     tolerances; an update moves the source points by less than
     ``min_motion_rel`` times the target diagonal, or ``min_motion_bound``
     times the end correspondence bound (RMS); two updates bring them back
-    within ``min_motion_rel`` times the diagonal of where they were (a cycle); ``max_iterations``;
+    within that much of where they were (a cycle); ``max_iterations``;
     ``max_time_s`` seconds spent (checked after each iteration); fewer than 3
     pairs, or pairs that do not determine a motion (not converged; checked on
     the last pairs too when a converging rule stops the loop).  The first
@@ -253,7 +253,7 @@ class ICPLoop:
         rules = (
             RelativeChange(self.relative_rmse, self.relative_fitness),
             SmallMotion(small),
-            Cycle(self.min_motion_rel * target.diagonal),
+            Cycle(small),  # back within what counts as no motion: settled, on either pose
             MaxIterations(self.max_iterations),
         )
         return rules + ((TimeBudget(self.max_time_s),) if self.max_time_s is not None else ())
@@ -313,7 +313,8 @@ class ICPLoop:
         # The source's centroid and covariance, moved along with it, give every update's motion without a pass
         # over the points.
         centre = src.mean(axis=0)
-        spread = np.cov(src, rowvar=False, bias=True) if len(src) > 1 else np.zeros((3, 3))
+        centred = src - centre
+        spread = (centred.T @ centred) * (1.0 / len(src))  # biased covariance (np.cov costs 5x on small clouds)
         history: list[IterationRecord] = []
         everything = (src, np.empty_like(src), prepared)  # one buffer for every iteration's moved source
         paired = everything  # (source points, their moved buffer, prepared) of the points paired now

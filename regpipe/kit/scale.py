@@ -45,6 +45,9 @@ def point_spacing(points: np.ndarray, index, samples: int = SPACING_SAMPLES) -> 
     if len(points) < 2:
         return 0.0
     subset = points[:: max(1, len(points) // samples)]
+    distances, _ = index.query_knn(subset, 2)  # itself and its nearest: enough unless that one is a copy
+    if distances[:, 0].max() == 0.0 and (distances[:, 1] > 0.0).all() and np.isfinite(distances[:, 1]).all():
+        return float(np.median(distances[:, 1]))
     distances, _ = index.query_knn(subset, min(len(points), COINCIDENT_LOOK_PAST + 2))
     apart = np.isfinite(distances) & (distances > 0.0)
     has = apart.any(axis=1)

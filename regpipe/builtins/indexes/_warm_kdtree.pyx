@@ -29,15 +29,28 @@ cdef struct Tree:
 
 # ---- build ----------------------------------------------------------------------------------------------------
 
-cdef void _select(int64_t* order, const double* points, int dim, int64_t lo, int64_t hi, int64_t k) noexcept nogil:
-    """Quickselect on order[lo:hi] by points[:, dim]: afterwards order[k] is the k-th smallest."""
+cdef inline void _swap_rows(double* work, int64_t* order, int64_t i, int64_t j) noexcept nogil:
+    cdef int64_t row = order[i]
+    cdef double v
+    cdef int c
+    order[i] = order[j]
+    order[j] = row
+    for c in range(3):
+        v = work[3 * i + c]
+        work[3 * i + c] = work[3 * j + c]
+        work[3 * j + c] = v
+
+
+cdef void _select(int64_t* order, double* work, int dim, int64_t lo, int64_t hi, int64_t k) noexcept nogil:
+    """Quickselect on rows lo..hi-1 of ``work`` by coordinate ``dim``, their target rows in ``order`` moved alike:
+    afterwards row k is the k-th smallest. The rows themselves move, so every pass reads memory in order."""
     cdef double a, b, c, pivot
-    cdef int64_t i, j, swap
+    cdef int64_t i, j
     hi -= 1
     while hi > lo:
-        a = points[3 * order[lo] + dim]
-        b = points[3 * order[(lo + hi) >> 1] + dim]
-        c = points[3 * order[hi] + dim]
+        a = work[3 * lo + dim]
+        b = work[3 * ((lo + hi) >> 1) + dim]
+        c = work[3 * hi + dim]
         if (a <= b) == (b <= c):
             pivot = b
         elif (b <= a) == (a <= c):
@@ -47,14 +60,12 @@ cdef void _select(int64_t* order, const double* points, int dim, int64_t lo, int
         i = lo
         j = hi
         while i <= j:
-            while points[3 * order[i] + dim] < pivot:
+            while work[3 * i + dim] < pivot:
                 i += 1
-            while points[3 * order[j] + dim] > pivot:
+            while work[3 * j + dim] > pivot:
                 j -= 1
             if i <= j:
-                swap = order[i]
-                order[i] = order[j]
-                order[j] = swap
+                _swap_rows(work, order, i, j)
                 i += 1
                 j -= 1
         if k <= j:
@@ -65,7 +76,7 @@ cdef void _select(int64_t* order, const double* points, int dim, int64_t lo, int
             return
 
 
-cdef void _split(const double* points, int64_t* order, double* boxes, int64_t* split_dim, double* split_value,
+cdef void _split(double* work, int64_t* order, double* boxes, int64_t* split_dim, double* split_value,
                  int depth, int64_t n, int level, int64_t rank) noexcept nogil:
     """Box node (level, rank) and, above the leaves, split its rows at their median along the widest axis."""
     cdef int64_t lo = (rank * n) >> level
@@ -80,7 +91,7 @@ cdef void _split(const double* points, int64_t* order, double* boxes, int64_t* s
         high[c] = -INFINITY
     for i in range(lo, hi):
         for c in range(3):
-            v = points[3 * order[i] + c]
+            v = work[3 * i + c]
             if v < low[c]:
                 low[c] = v
             if v > high[c]:
@@ -104,36 +115,33 @@ cdef void _split(const double* points, int64_t* order, double* boxes, int64_t* s
     if mid >= hi:  # one row, and the right child gets none: the plane at it, so it lies in the left cell
         split_value[node] = high[dim]
         return
-    _select(order, points, dim, lo, hi, mid)
-    split_value[node] = points[3 * order[mid] + dim]
+    _select(order, work, dim, lo, hi, mid)
+    split_value[node] = work[3 * mid + dim]
 
 
-def split_levels(const double[:, ::1] points, int64_t[::1] order, double[:, ::1] boxes, int64_t[::1] split_dim,
+def split_levels(double[:, ::1] work, int64_t[::1] order, double[:, ::1] boxes, int64_t[::1] split_dim,
                  double[::1] split_value, int depth, int first_level, int last_level, int64_t first, int64_t last):
     """Split levels first_level..last_level (inclusive) of the subtrees rooted at ranks first..last-1 of
-    first_level: the top levels in one call, then disjoint subtrees on threads."""
-    cdef int64_t n = points.shape[0]
+    first_level: the top levels in one call, then disjoint subtrees on threads. ``work`` starts as the target's
+    points in the order of ``order`` and ends as them in leaf order (each row moves with its entry of ``order``)."""
+    cdef int64_t n = work.shape[0]
     cdef int level
     cdef int64_t width, rank
     with nogil:
         for level in range(first_level, last_level + 1):
             width = <int64_t>1 << (level - first_level)
             for rank in range(first * width, last * width):
-                _split(&points[0, 0], &order[0], &boxes[0, 0], &split_dim[0], &split_value[0], depth, n, level,
+                _split(&work[0, 0], &order[0], &boxes[0, 0], &split_dim[0], &split_value[0], depth, n, level,
                        rank)
 
 
-def sort_rows(const double[:, ::1] points, const int64_t[::1] order, int depth, double[:, ::1] sorted_points,
-              int64_t[::1] leaf_of):
-    """sorted_points[i] = points[order[i]], and each target row's leaf."""
-    cdef int64_t n = points.shape[0]
+def leaves_of(const int64_t[::1] order, int depth, int64_t[::1] leaf_of):
+    """Each target row's leaf, from the target rows in leaf order."""
+    cdef int64_t n = order.shape[0]
     cdef int64_t leaf, i
-    cdef int c
     with nogil:
         for leaf in range(<int64_t>1 << depth):
             for i in range((leaf * n) >> depth, ((leaf + 1) * n) >> depth):
-                for c in range(3):
-                    sorted_points[i, c] = points[order[i], c]
                 leaf_of[order[i]] = leaf
 
 

@@ -62,20 +62,20 @@ def build_tree(points: np.ndarray, depth: int, workers: int):
     """
     n = len(points)
     order = np.arange(n, dtype=np.int64)
+    sorted_points = np.array(points, dtype=np.float64, order="C")  # split in place into leaf order
     internal = (1 << depth) - 1
     boxes = np.empty((2 * internal + 1, 6))
     split_dim = np.zeros(max(internal, 1), np.int64)
     split_value = np.zeros(max(internal, 1))
     top = min(depth, TOP_LEVELS)
     if top > 0:
-        kernels.split_levels(points, order, boxes, split_dim, split_value, depth, 0, top - 1, 0, 1)
+        kernels.split_levels(sorted_points, order, boxes, split_dim, split_value, depth, 0, top - 1, 0, 1)
     subtrees = 1 << top
-    run_ranges(lambda first, last: kernels.split_levels(points, order, boxes, split_dim, split_value, depth, top,
-                                                        depth, first, last),
+    run_ranges(lambda first, last: kernels.split_levels(sorted_points, order, boxes, split_dim, split_value, depth,
+                                                        top, depth, first, last),
                subtrees, workers=workers, grain=1 if n >= PARALLEL_BUILD else subtrees)
-    sorted_points = np.empty((n, 3))
     leaf_of = np.empty(n, np.int64)  # by target row: the leaf holding it, where a search hinted with it starts
-    kernels.sort_rows(points, order, depth, sorted_points, leaf_of)
+    kernels.leaves_of(order, depth, leaf_of)
     frames = np.empty((1 << depth, 18))
     run_ranges(lambda first, last: kernels.oriented_boxes(sorted_points, depth, frames, first, last), 1 << depth,
                workers=workers, grain=256)

@@ -32,6 +32,9 @@ MAX_COORDINATE = 1e100
 def _finite(name: str, array: np.ndarray, limit: float = np.inf) -> None:
     if not array.size:
         return
+    low, high = array.min(), array.max()  # NaN in either if any is NaN: two flat passes, no temporaries
+    if np.isfinite(low) and np.isfinite(high) and -limit <= low and high <= limit:
+        return
     good = np.isfinite(array) & (np.abs(array) <= limit)
     if not good.all():
         bad = int(np.flatnonzero(~good.all(axis=1))[0])

@@ -117,7 +117,7 @@ def run_plugin(role: str, component: Any, function, *args, **kwargs) -> Any:
 
 class GuardedIndex:
     """A plugin's built index whose queries' failures are named as its own: a SystemExit, GeneratorExit or any
-    exception from ``query`` or ``query_knn`` becomes a PluginError naming it.  Lighter than :func:`run_plugin`
+    exception from ``query``, ``query_knn`` or ``query_neighbourhoods`` becomes a PluginError naming it.  Lighter than :func:`run_plugin`
     (queries run in loops): a KeyboardInterrupt passes as the user's, and prints are left to the command's
     stdout guard."""
 
@@ -138,4 +138,5 @@ class GuardedIndex:
 
     def __getattr__(self, name: str):  # query_knn where the built index has it, and anything else it offers
         value = getattr(self.inner, name)
-        return functools.partial(self._call, name) if name == "query_knn" and callable(value) else value
+        guarded = name in ("query_knn", "query_neighbourhoods") and callable(value)
+        return functools.partial(self._call, name) if guarded else value

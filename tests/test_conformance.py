@@ -245,6 +245,13 @@ class BuiltRaisingTypeError(BuiltExact):
         raise TypeError("query() got confused")
 
 
+class BuiltNeighbourhoodsIgnoringLeast(BuiltExact):
+    """Offers the optional neighbourhood search, but bounds every neighbour by the radius."""
+
+    def query_neighbourhoods(self, points, k, radius, least):
+        return self.query_knn(points, k, radius)
+
+
 def exact_with(built):
     """An Exact index whose builds are ``built`` (named after it: SecondNearest, ...)."""
     return type(built.__name__.replace("Built", ""), (Exact,), {"built": built})()
@@ -312,7 +319,8 @@ BROKEN_INDEXES = [
     ("check_index_wrong_hint", exact_with(BuiltTrustingHint), {"check_index_wrong_hint"}),
     ("check_index_good_hint", exact_with(BuiltExcludingHint), {"check_index_good_hint"}),
     # every 1-NN check passes a hint (no adapter: the pipeline refuses such an index), so all of them fail
-    ("check_index_query_takes_hint", exact_with(BuiltWithoutHint), ALL_INDEX - KNN_ANSWERS - {"check_index_knn_bad_input"}),
+    ("check_index_query_takes_hint", exact_with(BuiltWithoutHint),
+     ALL_INDEX - KNN_ANSWERS - {"check_index_knn_bad_input", "check_index_neighbourhoods"}),
     ("check_index_dtypes_and_shapes", exact_with(BuiltFloat32), {"check_index_dtypes_and_shapes"}),
     ("check_index_dtypes_and_shapes", exact_with(BuiltInt32Rows), {"check_index_dtypes_and_shapes"}),
     ("check_index_build_leaves_index_unchanged", MutatingBuild(), {"check_index_build_leaves_index_unchanged"}),
@@ -326,6 +334,7 @@ BROKEN_INDEXES = [
     ("check_index_knn_exact", exact_with(BuiltWithoutKnn), KNN_ANSWERS | {"check_index_knn_bad_input"}),
     ("check_index_knn_distance_bound", exact_with(BuiltKnnIgnoringBound), {"check_index_knn_distance_bound"}),
     ("check_index_knn_bad_input", exact_with(BuiltKnnUnchecked), {"check_index_knn_bad_input"}),
+    ("check_index_neighbourhoods", exact_with(BuiltNeighbourhoodsIgnoringLeast), {"check_index_neighbourhoods"}),
 ]
 ids = [f"{name}-{type(index).__name__}" for name, index, _ in BROKEN_INDEXES]
 

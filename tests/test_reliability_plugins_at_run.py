@@ -70,6 +70,13 @@ def test_an_index_that_ignores_max_distance_is_caught_at_run_time(at_run):
         run(at_run, index="run-unbounded", registrar="icp")
 
 
+def test_an_index_whose_neighbourhood_search_raises_is_named_when_normals_ask_for_it(at_run):
+    with pytest.raises(PluginError, match=r"^index BrokenNeighbourhoodsIndex \(regpipe_hostile\) raised "
+                                          r"ZeroDivisionError: division by zero in query_neighbourhoods; this is a "
+                                          r"bug in its plugin$"):
+        run(at_run, index="run-broken-neighbourhoods", registrar="regpipe:icp-plane")
+
+
 @pytest.mark.parametrize("distances, rows, bound, fragment", [
     ([0.5, 2.0], [0, 1], 1.0, "answered query 1 with (distance 2.0, row 1) under max_distance 1.0"),
     ([0.5, np.inf], [0, 1], 1.0, "(distance inf, row 1)"),  # a miss with a row

@@ -64,7 +64,7 @@ def test_check_lists_are_named_by_role_and_documented():
         assert checks and all(c.__name__.startswith(f"check_{role}_") and c.__doc__ for c in checks)
         assert all(getattr(regpipe.testing, c.__name__) is c for c in checks)
     assert index_checks() is not index_checks()  # a copy: changing it changes no run
-    assert len({c.__name__ for c in index_checks()}) == len(index_checks()) == 11
+    assert len({c.__name__ for c in index_checks()}) == len(index_checks()) == 12
 
 
 # components as specs or objects, through a registry -------------------------------------------------------
@@ -135,7 +135,7 @@ def test_one_assertion_error_lists_every_failed_check():
     with pytest.raises(AssertionError) as caught:
         check_index("second", registry_with("index", "second", SecondNearest))
     message = str(caught.value)
-    assert message.startswith("index second: 5 of 11 checks failed:\n")
+    assert message.startswith("index second: 5 of 12 checks failed:\n")
     assert re.findall(r"^- (check_\w+): ", message, flags=re.MULTILINE) == [
         "check_index_exact_nearest", "check_index_distance_bound", "check_index_wrong_hint", "check_index_good_hint",
         "check_index_build_leaves_index_unchanged"]

@@ -51,7 +51,7 @@ __all__ = [
     "check_index", "check_index_bad_input", "check_index_build_leaves_index_unchanged",
     "check_index_distance_bound", "check_index_dtypes_and_shapes", "check_index_exact_nearest",
     "check_index_good_hint", "check_index_knn_bad_input", "check_index_knn_distance_bound", "check_index_knn_exact",
-    "check_index_query_takes_hint", "check_index_wrong_hint",
+    "check_index_neighbourhoods", "check_index_query_takes_hint", "check_index_wrong_hint",
     "check_registrar", "check_registrar_degenerate_clouds", "check_registrar_fitness_and_stop_reason",
     "check_registrar_history_matches_result", "check_registrar_history_order", "check_registrar_history_records",
     "check_registrar_recovers_motion", "check_registrar_result_type",
@@ -532,6 +532,24 @@ def check_index_knn_distance_bound(component, registry=None) -> None:
     _assert_knn(q["small"], p["queries"], _knn_answer(small, p["queries"], 15, _KNN_SMALL_BOUND),
                 q["small", 15, _KNN_SMALL_BOUND], 15,
                 f"max_distance={_KNN_SMALL_BOUND:g}, a target of {_KNN_SMALL} points")
+
+
+@_named_check("index")
+def check_index_neighbourhoods(component, registry=None) -> None:
+    """``query_neighbourhoods(points, k, radius, least)``, where the built index offers it (it is optional): the
+    nearest k within the radius, never fewer than the nearest ``least``, as cKDTree's nearest k filtered so."""
+    p = _index_problem()
+    built = _build(_create("index", component, registry), p["targets"])
+    method = getattr(built, "query_neighbourhoods", None)
+    if method is None:  # the surface registrars' normals then take query_knn twice; nothing to check
+        return
+    tree = cKDTree(p["targets"])
+    for k, radius, least in ((7, _BOUND / 3, 3), (7, _BOUND, 7), (15, _BOUND / 3, 1), (7, _BOUND / 3, 0)):
+        distances, _ = tree.query(p["queries"], k=k)
+        distances = np.reshape(distances, (len(p["queries"]), k))
+        expected = np.where((distances <= radius) | (np.arange(k) < least), distances, np.inf)
+        _assert_knn(p["targets"], p["queries"], method(np.array(p["queries"]), k, radius, least), expected, k,
+                    f"query_neighbourhoods radius={radius:g}, least={least}")
 
 
 @_named_check("index")

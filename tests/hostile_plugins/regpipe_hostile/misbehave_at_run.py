@@ -130,6 +130,27 @@ class UnboundedIndex:
         return _Unbounded(KDTreeIndex().build(points))
 
 
+class _BrokenNeighbourhoods:
+    """A k-d tree whose optional neighbourhood search (what the surface registrars' normals ask for) divides by 0."""
+
+    def __init__(self, built):
+        self.built = built
+
+    def query(self, points, max_distance=None, hint=None):
+        return self.built.query(points, max_distance, hint=hint)
+
+    def query_knn(self, points, k, max_distance=None):
+        return self.built.query_knn(points, k, max_distance)
+
+    def query_neighbourhoods(self, points, k, radius, least):
+        return 1 / 0
+
+
+class BrokenNeighbourhoodsIndex:
+    def build(self, points):
+        return _BrokenNeighbourhoods(KDTreeIndex().build(points))
+
+
 REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit": GeneratorExits,
               "run-interrupt": Interrupts, "run-prints": Prints, "run-thread": LeavesAThread,
               "run-nan-matrix": NanMatrix, "run-divides": Divides, "run-warns": Warns,
@@ -140,4 +161,5 @@ REGISTRARS = {"run-exit0": ExitZero, "run-exit3": ExitThree, "run-generator-exit
 def regpipe_components():
     return ([regpipe.Component("registrar", name, cls) for name, cls in REGISTRARS.items()]
             + [regpipe.Component("index", "run-unbounded", UnboundedIndex),
+               regpipe.Component("index", "run-broken-neighbourhoods", BrokenNeighbourhoodsIndex),
                regpipe.Component("sampler", "run-thread-sampler", SamplerLeavingAThread)])

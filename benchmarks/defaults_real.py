@@ -268,6 +268,20 @@ def builders(data: Path) -> dict:
 # Each returns (estimate, notes) and is timed around the call; a coarse case hands each its start (see run_case).
 
 
+def selected(available: dict, only: str | None) -> tuple[list, list]:
+    """(the case names ``only`` picks, a comma list of names or prefixes, in ``available``'s order; the words of it
+    that name no case).  The Dragon is left out, with a note, when REGPIPE_DATA_DIR is unset."""
+    wanted, unknown = list(available), []
+    if only:
+        asked = [w.strip() for w in only.split(",") if w.strip()]
+        wanted = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
+        unknown = [a for a in asked if not any(n == a or n.startswith(a + "-") for n in available)]
+    if "dragon" in wanted and not os.environ.get("REGPIPE_DATA_DIR"):
+        print("note: dragon skipped: REGPIPE_DATA_DIR is unset (point it at the Stanford models' folder)\n")
+        wanted.remove("dragon")
+    return wanted, unknown
+
+
 def regpipe_run(kwargs: dict, voxelised: bool = False):
     def run(case: Case, start, shared: dict):
         sampler = {"sampler": f"voxel(size={case.tuned['voxel']!r})"} if voxelised else {}
@@ -507,16 +521,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     began = time.perf_counter()
     available = builders(args.data)
-    wanted = list(available)
-    if args.only:
-        asked = [w.strip() for w in args.only.split(",") if w.strip()]
-        wanted = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
-        unknown = [a for a in asked if not any(n == a or n.startswith(a + "-") for n in available)]
-        if unknown:
-            parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
-    if "dragon" in wanted and not os.environ.get("REGPIPE_DATA_DIR"):
-        print("note: dragon skipped: REGPIPE_DATA_DIR is unset (point it at the Stanford models' folder)\n")
-        wanted.remove("dragon")
+    wanted, unknown = selected(available, args.only)
+    if unknown:
+        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
 
     libraries = tuple(name.strip() for name in args.libraries.split(",") if name.strip())
     if set(libraries) - set(LIBRARIES):

@@ -63,10 +63,9 @@ def main() -> int:
                         default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args()
     available = defaults_real.builders(args.data)
-    asked = [a.strip() for a in args.only.split(",") if a.strip()]
-    names = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
-    if "dragon" in names and not os.environ.get("REGPIPE_DATA_DIR"):
-        names.remove("dragon")
+    names, unknown = defaults_real.selected(available, args.only)
+    if unknown:
+        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
     print(f"ON_DEMAND_NORMALS (built in) = {surface.ON_DEMAND_NORMALS:,}")
     print("| case | target points | registrar | paired share | all at once s | on demand s | on demand / all | same estimate |")
     print("|---|---:|---|---:|---:|---:|---:|---|")

@@ -45,10 +45,9 @@ def main() -> int:
                         default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args()
     available = defaults_real.builders(args.data)
-    asked = [a.strip() for a in args.only.split(",") if a.strip()]
-    names = [n for n in available if any(n == a or n.startswith(a + "-") for a in asked)]
-    if "dragon" in names and not os.environ.get("REGPIPE_DATA_DIR"):
-        names.remove("dragon")
+    names, unknown = defaults_real.selected(available, args.only)
+    if unknown:
+        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
     fractions = [float(f) if "." in f or "e" in f else int(f) for f in args.values.split(",")]
     print(f"| case | registrar | {args.parameter} | iterations | stop | rot (deg) | trans (m) | s | vs first: iterations, "
           "rot, s |")

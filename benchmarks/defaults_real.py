@@ -282,6 +282,23 @@ def selected(available: dict, only: str | None) -> tuple[list, list]:
     return wanted, unknown
 
 
+def add_case_options(parser, only: str | None) -> None:
+    """``--only`` (default ``only``) and ``--data``, as every script over these cases takes them."""
+    parser.add_argument("--only", default=only, help="comma list of case names or prefixes ('bunny', 'lidar', "
+                                                     f"'3dmatch'){f'; default {only}' if only else ''}")
+    parser.add_argument("--data", type=Path,
+                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
+
+
+def asked_cases(parser, args) -> tuple[dict, list]:
+    """(every case's builder, the names ``--only`` picks): a usage error for a word that names no case."""
+    available = builders(args.data)
+    wanted, unknown = selected(available, args.only)
+    if unknown:
+        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
+    return available, wanted
+
+
 def regpipe_run(kwargs: dict, voxelised: bool = False):
     def run(case: Case, start, shared: dict):
         sampler = {"sampler": f"voxel(size={case.tuned['voxel']!r})"} if voxelised else {}
@@ -509,21 +526,16 @@ def comparison(together: list, apart: list) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", help="comma list of case names (or prefixes: 'bunny', 'lidar', '3dmatch')")
+    add_case_options(parser, None)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--libraries", default=",".join(LIBRARIES),
                         help="comma list of the libraries to measure in this process (default: all)")
     parser.add_argument("--separate", action="store_true",
                         help="also measure each library in a process of its own, and compare with one process")
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args(argv)
     began = time.perf_counter()
-    available = builders(args.data)
-    wanted, unknown = selected(available, args.only)
-    if unknown:
-        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
+    available, wanted = asked_cases(parser, args)
 
     libraries = tuple(name.strip() for name in args.libraries.split(",") if name.strip())
     if set(libraries) - set(LIBRARIES):

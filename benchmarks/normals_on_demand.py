@@ -16,7 +16,6 @@ from __future__ import annotations
 from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -56,16 +55,11 @@ def paired_share(pipeline: regpipe.Pipeline, case) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default=DEFAULT_CASES, help=f"cases or prefixes (default {DEFAULT_CASES})")
+    defaults_real.add_case_options(parser, DEFAULT_CASES)
     parser.add_argument("--registrars", default="icp-plane,gicp")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args()
-    available = defaults_real.builders(args.data)
-    names, unknown = defaults_real.selected(available, args.only)
-    if unknown:
-        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
+    available, names = defaults_real.asked_cases(parser, args)
     print(f"ON_DEMAND_NORMALS (built in) = {surface.ON_DEMAND_NORMALS:,}")
     print("| case | target points | registrar | paired share | all at once s | on demand s | on demand / all | same estimate |")
     print("|---|---:|---|---:|---:|---:|---:|---|")

@@ -17,7 +17,6 @@ from __future__ import annotations
 from regpipe import runtime; runtime.configure()  # noqa: E702  first: OpenMP runtimes wait passively (regpipe.runtime)
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -36,18 +35,13 @@ DEFAULT_CASES = "pcl-bunny,lpm,bunny,lidar,3dmatch"
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default=DEFAULT_CASES, help=f"cases or prefixes (default {DEFAULT_CASES})")
+    defaults_real.add_case_options(parser, DEFAULT_CASES)
     parser.add_argument("--registrars", default="icp-plane,gicp,icp")
     parser.add_argument("--parameter", default="min_motion_bound")
     parser.add_argument("--values", default="0,0.001,0.003,0.01")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
     args = parser.parse_args()
-    available = defaults_real.builders(args.data)
-    names, unknown = defaults_real.selected(available, args.only)
-    if unknown:
-        parser.error(f"unknown case(s) {unknown}; known: {', '.join(available)}")
+    available, names = defaults_real.asked_cases(parser, args)
     fractions = [float(f) if "." in f or "e" in f else int(f) for f in args.values.split(",")]
     print(f"| case | registrar | {args.parameter} | iterations | stop | rot (deg) | trans (m) | s | vs first: iterations, "
           "rot, s |")

@@ -174,9 +174,15 @@ class GeneralizedICP(SurfaceICP):
 
 
 def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None, min_neighbours: int = 0) -> Normals:
-    """A cloud's own normals, or PCA normals over a kd-tree of its points (the source has no index of its own)."""
-    return target_normals(cloud, None if cloud.normals is not None else KDTreeIndex().build(cloud.points),
-                          neighbours, radius, min_neighbours)
+    """A cloud's own normals, or PCA normals over a k-d tree of its points (the source has no index of its own):
+    warm-kdtree's where its kernels are built (its searches cost half scipy's, neighbourhoods in one), else
+    scipy's."""
+    if cloud.normals is not None:
+        return target_normals(cloud, None, neighbours, radius, min_neighbours)
+    from regpipe.builtins.indexes.warm_kdtree import WarmKDTreeIndex, kernels
+
+    tree = (KDTreeIndex() if kernels is None else WarmKDTreeIndex()).build(cloud.points)
+    return target_normals(cloud, tree, neighbours, radius, min_neighbours)
 
 
 @hookimpl

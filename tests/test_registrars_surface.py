@@ -155,3 +155,19 @@ def test_a_normal_radius_keeps_far_points_out_of_the_normals(spec, subset):
     assert tight.stop_reason == "too-few-correspondences" and tight.fitness == 0.0
     with pytest.raises(SpecError, match="normal_radius"):
         regpipe.create("registrar", f"{spec}(normal_radius=0.0)")
+
+
+def test_gicp_source_normals_are_the_same_on_scipys_tree_where_the_kernels_are_not_built(monkeypatch):
+    """own_normals searches a warm-kdtree of the source, or scipy's k-d tree without regpipe's compiled kernels:
+    the same neighbourhoods (no ties in a random cloud), so the same normals."""
+    import regpipe
+    import regpipe.builtins.indexes.warm_kdtree as warm
+    from regpipe.builtins.registrars.gicp import own_normals
+
+    rng = np.random.default_rng(8)
+    cloud = regpipe.PointCloud(np.c_[rng.uniform(0, 1, (3000, 2)), rng.normal(0, 1e-3, 3000)])
+    compiled = own_normals(cloud, 20, 0.05, 10)
+    monkeypatch.setattr(warm, "kernels", None)
+    fallback = own_normals(cloud, 20, 0.05, 10)
+    np.testing.assert_array_equal(compiled.valid, fallback.valid)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", compiled.vectors, fallback.vectors)), 1.0, atol=1e-12)

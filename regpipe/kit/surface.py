@@ -87,6 +87,7 @@ class _Pending:
     computed: np.ndarray  # per target row
 
     def fill(self, normals: Normals, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=np.int64).ravel()
         rows = rows[(rows >= 0) & (rows < len(self.points))]  # rows outside: the pass's own check names the index
         rows = rows[~self.computed[rows]]
         if not len(rows):

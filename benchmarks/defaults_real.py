@@ -6,7 +6,8 @@ documented defaults, and against both libraries tuned by hand per case, in one p
     REGPIPE_DATA_DIR=/work/shared/data/stanford python benchmarks/defaults_real.py --json defaults_real.json
 
 ``--libraries`` measures only those libraries' contenders in this process (the others are not even imported);
-``--separate`` then reruns the script once per library, each in a fresh process of its own, and prints both
+``--separate`` then reruns the script once per case and library, each in a fresh process of its own (for each
+case the libraries in turn, so the processes a ratio compares ran seconds apart), and prints both
 times side by side with regpipe ``Pipeline()`` over Open3D's point-to-plane measured both ways: the check that
 libraries sharing a process do not slow each other down (their thread pools).
 
@@ -480,22 +481,25 @@ def markdown(rows: list) -> str:
     return "\n".join(lines)
 
 
-def separate_rows(argv: list[str], libraries) -> list:
-    """This script's rows with each library measured in a process of its own (--libraries L, --json)."""
+def separate_rows(argv: list[str], libraries, cases: list[str]) -> list:
+    """This script's rows with each library measured in a process of its own (--exactly CASE --libraries L --json),
+    one per case and library, the libraries in turn for each case: the processes a ratio compares ran seconds
+    apart, not minutes, so a drifting load falls on both alike."""
     import subprocess
     import tempfile
 
     passed = [a for a in argv if a != "--separate"]
-    cut = [i for i, a in enumerate(passed) if a in ("--json", "--libraries")]
+    cut = [i for i, a in enumerate(passed) if a in ("--json", "--libraries", "--only", "--exactly")]
     for i in sorted(cut, reverse=True):
         del passed[i:i + 2]
     rows = []
-    for library in libraries:
-        with tempfile.TemporaryDirectory() as folder:
-            out = Path(folder) / "rows.json"
-            subprocess.run([sys.executable, __file__, *passed, "--libraries", library, "--json", str(out)],
-                           check=True, stdout=subprocess.DEVNULL)
-            rows += json.loads(out.read_text())["rows"]
+    for case in cases:
+        for library in libraries:
+            with tempfile.TemporaryDirectory() as folder:
+                out = Path(folder) / "rows.json"
+                subprocess.run([sys.executable, __file__, *passed, "--exactly", case, "--libraries", library,
+                                "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
+                rows += json.loads(out.read_text())["rows"]
     return rows
 
 
@@ -533,9 +537,14 @@ def main(argv=None) -> int:
                         help="comma list of the libraries to measure in this process (default: all)")
     parser.add_argument("--separate", action="store_true",
                         help="also measure each library in a process of its own, and compare with one process")
+    parser.add_argument("--exactly", help=argparse.SUPPRESS)  # one case by its full name (--separate's children)
     args = parser.parse_args(argv)
     began = time.perf_counter()
     available, wanted = asked_cases(parser, args)
+    if args.exactly:
+        if args.exactly not in available:
+            parser.error(f"unknown case {args.exactly!r}; known: {', '.join(available)}")
+        wanted = [args.exactly]
 
     libraries = tuple(name.strip() for name in args.libraries.split(",") if name.strip())
     if set(libraries) - set(LIBRARIES):
@@ -572,9 +581,9 @@ def main(argv=None) -> int:
     print(markdown(rows))
     separate = None
     if args.separate:
-        separate = separate_rows(argv or sys.argv[1:], libraries)
-        print("\nThe same contenders, each library in a process of its own (fresh processes, same cases and "
-              "repeats):\n")
+        separate = separate_rows(argv or sys.argv[1:], libraries, wanted)
+        print("\nThe same contenders, each library in a process of its own (a fresh process per case and library, "
+              "the libraries in turn; same repeats):\n")
         print(comparison(rows, separate))
     total = time.perf_counter() - began
     print(f"\nscript wall time {total:.0f} s")

@@ -37,10 +37,7 @@ def measure(args) -> None:
     import regpipe
 
     available, names = defaults_real.asked_cases(argparse.ArgumentParser(), args)
-    for name in names:
-        case = available[name]()
-        if case.coarse:  # each contender brings its own coarse stage there: not a fine stage's start
-            continue
+    for name, case in defaults_real.fine_starts(available, names):
         for registrar in args.registrars.split(","):
             pipeline = regpipe.Pipeline(registrar=registrar)
             pipeline.warm_up()
@@ -74,6 +71,8 @@ def main() -> int:
         return 0
     if not args.root or len(args.root) < 2:
         parser.error("give two checkouts or more: --root BEFORE --root AFTER")
+    if len({r.resolve() for r in args.root}) < len(args.root):
+        parser.error("each --root once: the same checkout twice would be timed as one")
     runs: dict = {}  # (root, case, registrar) -> [rows]
     for _ in range(args.rounds):
         for root in args.root:

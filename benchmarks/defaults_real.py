@@ -300,6 +300,15 @@ def asked_cases(parser, args) -> tuple[dict, list]:
     return available, wanted
 
 
+def fine_starts(available: dict, names: list):
+    """The cases ``names`` picks that give a fine stage its start (the identity or regpipe's coarse estimate), built
+    one at a time; those where each contender brings its own coarse stage (3dmatch-random) are left out."""
+    for name in names:
+        case = available[name]()
+        if not case.coarse:
+            yield name, case
+
+
 def regpipe_run(kwargs: dict, voxelised: bool = False):
     def run(case: Case, start, shared: dict):
         sampler = {"sampler": f"voxel(size={case.tuned['voxel']!r})"} if voxelised else {}

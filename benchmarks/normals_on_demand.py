@@ -65,10 +65,7 @@ def main() -> int:
     print("|---|---:|---|---:|---:|---:|---:|---|")
     built_in = surface.ON_DEMAND_NORMALS
     try:
-        for name in names:
-            case = available[name]()
-            if case.coarse:  # each contender brings its own coarse stage there: not a fine stage's start
-                continue
+        for name, case in defaults_real.fine_starts(available, names):
             for registrar in args.registrars.split(","):
                 pipeline = regpipe.Pipeline(registrar=registrar)
                 pipeline.warm_up()

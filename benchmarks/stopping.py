@@ -47,10 +47,7 @@ def main() -> int:
           "rot, s |")
     print("|---|---|---:|---:|---|---:|---:|---:|---|")
     summary: dict = {}  # (registrar, value) -> [(iterations saved, |rotation change|, time ratio)]
-    for name in names:
-        case = available[name]()
-        if case.coarse:  # each contender brings its own coarse stage there: not a fine stage's start
-            continue
+    for name, case in defaults_real.fine_starts(available, names):
         for registrar in args.registrars.split(","):
             pipelines = [regpipe.Pipeline(registrar=f"{registrar}({args.parameter}={f!r})") for f in fractions]
             for pipeline in pipelines:

@@ -210,7 +210,9 @@ class Pipeline:
             t2 = time.perf_counter()
         # with no index of the pipeline's, one k-d tree of the target serves the spacing and the score
         searched = index if index is not None else KDTreeIndex().build(sampled_target.points)
-        scale = DataScale.measure(sampled_source, sampled_target, searched, _spacing_index(sampled_source.points))
+        from regpipe.builtins.indexes.warm_kdtree import built_tree  # the source's own tree, for its spacing
+
+        scale = DataScale.measure(sampled_source, sampled_target, searched, built_tree(sampled_source.points))
         coarse_stage, registrar = (None if self.coarse is None else scaled(self.coarse, scale)), scaled(self.registrar, scale)
         chosen = Chosen(scale, chosen_values(self.registrar, registrar), chosen_values(self.coarse, coarse_stage))
         t_scale = time.perf_counter()
@@ -259,14 +261,6 @@ def _score(transform: RigidTransform, source: PointCloud, index, registrar: Regi
     close = np.isfinite(distances)
     rmse = float(np.sqrt(np.mean(distances[close] ** 2))) if close.any() else 0.0
     return Score(float(close.mean()), rmse, bound, derived)
-
-
-def _spacing_index(points: np.ndarray):
-    """A compiled k-d tree of the source for its spacing (warm-kdtree: a tenth of scipy's cost on small clouds),
-    or None where its kernels are not built (DataScale.measure then builds scipy's)."""
-    from regpipe.builtins.indexes.warm_kdtree import WarmKDTreeIndex, kernels
-
-    return None if kernels is None or not len(points) else WarmKDTreeIndex().build(points)
 
 
 def _checked_build(index: NeighborIndex, points: np.ndarray):

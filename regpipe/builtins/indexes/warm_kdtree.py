@@ -127,22 +127,17 @@ class BuiltWarmKDTree:
 
     def query_knn(self, points: np.ndarray, k: int, max_distance: float | None = None):
         """Exact k nearest neighbours of each point: M x k distances (ascending) and rows, inf / -1 past the bound."""
-        queries = check_points(points, "warm-kdtree query_knn")
-        k = check_k(k)
-        bound = check_max_distance(max_distance)
-        distances = np.empty((len(queries), k))
-        rows = np.empty((len(queries), k), dtype=np.int64)
-        search = self.search.query_knn
-        run_ranges(lambda first, last: search(queries, bound, distances, rows, first, last), len(queries),
-                   workers=self.index.workers, grain=256)
-        return distances, rows
+        return self._knn(points, k, max_distance, 0, "warm-kdtree query_knn")
 
     def query_neighbourhoods(self, points: np.ndarray, k: int, radius: float, least: int):
         """The nearest ``k`` of each point within ``radius``, and always its nearest ``least`` however far: M x k
         distances (ascending) and rows, inf / -1 for the rest; one search (regpipe.kit.surface's neighbourhoods)."""
-        queries = check_points(points, "warm-kdtree query_neighbourhoods")
+        return self._knn(points, k, radius, least, "warm-kdtree query_neighbourhoods")
+
+    def _knn(self, points: np.ndarray, k: int, max_distance: float | None, least: int, what: str):
+        queries = check_points(points, what)
         k = check_k(k)
-        bound = check_max_distance(radius)
+        bound = check_max_distance(max_distance)
         least = min(check_k(least), k) if least else 0
         distances = np.empty((len(queries), k))
         rows = np.empty((len(queries), k), dtype=np.int64)
@@ -150,6 +145,14 @@ class BuiltWarmKDTree:
         run_ranges(lambda first, last: search(queries, bound, distances, rows, first, last, least), len(queries),
                    workers=self.index.workers, grain=256)
         return distances, rows
+
+
+def built_tree(points: np.ndarray):
+    """A k-d tree of ``points`` for regpipe's own searches outside the pipeline's index (a source's spacing or
+    normals): warm-kdtree's, or the kit's scipy one where these kernels are not built."""
+    from regpipe.kit.kdtree import KDTreeIndex
+
+    return (KDTreeIndex() if kernels is None else WarmKDTreeIndex()).build(points)
 
 
 _NO_HINT = np.empty(0, dtype=np.int64)

@@ -22,10 +22,10 @@ from numba import njit
 from regpipe.cloud import PointCloud
 from regpipe.component import Component
 from regpipe.errors import PluginError
+from regpipe.builtins.indexes.warm_kdtree import built_tree
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import Matches, Pairing, index_name, nearest
 from regpipe.kit.icp import subset_like
-from regpipe.kit.kdtree import KDTreeIndex
 from regpipe.kit.reduction import local_array, reduce_pairs, sum_pairs, upper_to_symmetric
 from regpipe.kit.robust import kernel_weight
 from regpipe.kit.surface import Normals, PlaneMatches, SurfaceICP, target_normals
@@ -177,11 +177,7 @@ def own_normals(cloud: PointCloud, neighbours: int, radius: float | None = None,
     """A cloud's own normals, or PCA normals over a k-d tree of its points (the source has no index of its own):
     warm-kdtree's where its kernels are built (its searches cost half scipy's, neighbourhoods in one), else
     scipy's."""
-    if cloud.normals is not None:
-        return target_normals(cloud, None, neighbours, radius, min_neighbours)
-    from regpipe.builtins.indexes.warm_kdtree import WarmKDTreeIndex, kernels
-
-    tree = (KDTreeIndex() if kernels is None else WarmKDTreeIndex()).build(cloud.points)
+    tree = None if cloud.normals is not None else built_tree(cloud.points)
     return target_normals(cloud, tree, neighbours, radius, min_neighbours)
 
 

@@ -224,3 +224,67 @@ def test_pruning_keeps_the_inliers_among_many_outliers():
     assert "clique" in words
     assert np.count_nonzero(kept & ~outliers) >= 0.9 * np.count_nonzero(~outliers)
     assert np.count_nonzero(kept & outliers) <= 2
+
+
+def _reference_ransac(src, dst, threshold, edge_ratio, confidence, draws, max_iterations):
+    """fpfh-ransac's sampling loop in numpy, from the same uniform draws: (iterations, best, hypotheses, R, t)."""
+    from regpipe.kit import best_fit_transform
+
+    n, best, hypotheses, needed, iteration = len(src), 0, 0, max_iterations, 0
+    best_r, best_t = np.eye(3), np.zeros(3)
+    for u in draws:
+        if iteration >= needed:
+            break
+        iteration += 1
+        i0 = min(int(u[0] * n), n - 1)
+        i1 = min(int(u[1] * (n - 1)), n - 2)
+        i1 += i1 >= i0
+        i2 = min(int(u[2] * (n - 2)), n - 3)
+        i2 += i2 >= min(i0, i1)
+        i2 += i2 >= max(i0, i1)
+        rows = [i0, i1, i2]
+        assert len(set(rows)) == 3
+        a, b = src[rows], dst[rows]
+        edges = [(np.linalg.norm(a[p] - a[(p + 1) % 3]), np.linalg.norm(b[p] - b[(p + 1) % 3])) for p in range(3)]
+        if any(ls < edge_ratio * ld or ld < edge_ratio * ls for ls, ld in edges):
+            continue
+        r, t = best_fit_transform(a, b)
+        if np.any(np.sum((a @ r.T + t - b) ** 2, axis=1) >= threshold ** 2):
+            continue
+        hypotheses += 1
+        count = int(np.sum(np.sum((src @ r.T + t - dst) ** 2, axis=1) < threshold ** 2))
+        if count > best:
+            best, best_r, best_t = count, r, t
+            hit = (count / n) ** 3
+            if hit >= 1.0:
+                needed = iteration
+            elif np.log(1 - confidence) / np.log(1 - hit) < needed:
+                needed = max(iteration, int(np.ceil(np.log(1 - confidence) / np.log(1 - hit))))
+    return iteration, best, hypotheses, best_r, best_t
+
+
+def test_ransac_kernel_agrees_with_a_numpy_reference():
+    """The C sampling loop draws the same rows, keeps the same hypotheses and stops where numpy's version does."""
+    from regpipe.builtins.coarse import _ransac
+
+    rng = np.random.default_rng(11)
+    src = rng.uniform(-1, 1, size=(400, 3))
+    truth = turned(70.0, 3, 2.0)
+    dst = truth.apply(src) + rng.normal(scale=0.003, size=src.shape)
+    dst[120:] = rng.uniform(-1, 1, size=dst[120:].shape)  # 70% outliers
+    draws = rng.random((5000, 3))
+    used = []
+    for confidence in (0.99, 0.9999999999999999):
+        state = np.array([0, 5000, 0, 0], dtype=np.int64)
+        r, t = np.eye(3), np.zeros(3)
+        _ransac.ransac(src, dst, 0.02, 0.9, confidence, draws, state, r, t)
+        iterations, best, hypotheses, ref_r, ref_t = _reference_ransac(src, dst, 0.02, 0.9, confidence, draws, 5000)
+        assert (state[_ransac.ITERATION], state[_ransac.BEST], state[_ransac.HYPOTHESES]) == (iterations, best,
+                                                                                           hypotheses)
+        assert 110 <= best <= 120  # the inliers, a few beyond the threshold by the noise
+        np.testing.assert_allclose(r, ref_r, atol=1e-12)
+        np.testing.assert_allclose(t, ref_t, atol=1e-12)
+        used.append((iterations, hypotheses))
+    assert used[0][0] < used[1][0] < 5000 and used[1][1] > 10  # both stop at their confidence, 0.99 sooner
+    with pytest.raises(ValueError, match="N >= 3"):
+        _ransac.ransac(src[:2], dst[:2], 0.02, 0.9, 0.99, draws, state, r, t)

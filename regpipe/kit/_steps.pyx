@@ -2,7 +2,9 @@
 """The ICP loop's arithmetic on 3 x 3 and 6 x 6 matrices, once per iteration; compiled when regpipe is installed.
 
 ``linear_step`` solves a Gauss-Newton step's 6 x 6 normal equations (regpipe.kit.alignment.solve_linearised),
-``advance`` composes the pose with a step and measures the step (regpipe.kit.icp).  A dozen numpy calls on
+``fit_moments`` is the closed-form (Kabsch) fit from paired points' moments (regpipe.kit.alignment.fit_from_moments,
+and fpfh-ransac's kernel through _steps.pxd), ``advance`` composes the pose with a step and measures the step
+(regpipe.kit.icp).  A dozen numpy calls on
 matrices this small cost ten times the arithmetic, and numba kernels would be compiled on a first run (seconds);
 these are C, built by ``pip install``, in plain loops on stack arrays.
 """
@@ -61,6 +63,177 @@ cdef void _extremes(double* m, int n, double* low, double* high) noexcept nogil:
             low[0] = m[p * n + p]
         if m[p * n + p] > high[0]:
             high[0] = m[p * n + p]
+
+
+#: Relative size of the second singular value of the cross-covariance below which the pairs are treated as
+#: collinear (the rotation about the line undetermined).
+cdef double _COLLINEAR_TOL = 1e-10
+COLLINEAR_TOL = _COLLINEAR_TOL
+FIT_STATUS = (FITTED, COINCIDENT, COLLINEAR)  # fit_moments' answers (declared in _steps.pxd)
+
+
+cdef void _svd3(const double* a, double* u, double* s, double* vt) noexcept nogil:
+    """(u, s, vt) of the row-major 3 x 3 ``a``, singular values descending, as numpy's ``svd``; by one-sided Jacobi.
+
+    The columns of ``a V`` are rotated pairwise until they are orthogonal (Hestenes' method): their lengths are
+    the singular values, to the relative precision LAPACK's are, and ``a`` = U S V^T.  Where a singular value is
+    0 the matching column of ``u`` completes an orthonormal basis."""
+    cdef double w[9]
+    cdef double v[9]
+    cdef double norms[3]
+    cdef double e[3]
+    cdef int order[3]
+    cdef double largest = 0.0, scale, alpha, beta, gamma, zeta, t, c, sn, wp, wq, vp, vq, tiny, dot, size
+    cdef int i, k, p, q, pair, sweep, j, swap, filled, axis
+    cdef bint rotated
+    for i in range(9):  # scaled to entries of at most 1: squares neither underflow nor overflow
+        if fabs(a[i]) > largest:
+            largest = fabs(a[i])
+    scale = largest if largest > 0.0 and isfinite(largest) else 1.0
+    for i in range(9):
+        w[i] = a[i] / scale
+        v[i] = 1.0 if i % 4 == 0 else 0.0
+    for sweep in range(60):
+        rotated = False
+        for pair in range(3):
+            p = 0 if pair < 2 else 1
+            q = 1 if pair == 0 else 2
+            alpha = w[p] * w[p] + w[3 + p] * w[3 + p] + w[6 + p] * w[6 + p]
+            beta = w[q] * w[q] + w[3 + q] * w[3 + q] + w[6 + q] * w[6 + q]
+            gamma = w[p] * w[q] + w[3 + p] * w[3 + q] + w[6 + p] * w[6 + q]
+            if gamma == 0.0 or fabs(gamma) <= 1e-16 * sqrt(alpha * beta):
+                continue
+            rotated = True
+            zeta = (beta - alpha) / (2.0 * gamma)
+            t = (1.0 if zeta >= 0.0 else -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta))
+            c = 1.0 / sqrt(1.0 + t * t)
+            sn = c * t
+            for k in range(3):
+                wp, wq = w[3 * k + p], w[3 * k + q]
+                w[3 * k + p], w[3 * k + q] = c * wp - sn * wq, sn * wp + c * wq
+                vp, vq = v[3 * k + p], v[3 * k + q]
+                v[3 * k + p], v[3 * k + q] = c * vp - sn * vq, sn * vp + c * vq
+        if not rotated:
+            break
+    for k in range(3):
+        norms[k] = sqrt(w[k] * w[k] + w[3 + k] * w[3 + k] + w[6 + k] * w[6 + k])
+        order[k] = k
+    for i in range(1, 3):  # columns by descending length (three elements: insertion)
+        j = i
+        while j > 0 and norms[order[j]] > norms[order[j - 1]]:
+            swap = order[j]
+            order[j] = order[j - 1]
+            order[j - 1] = swap
+            j -= 1
+    for i in range(9):
+        u[i] = 0.0
+    for i in range(3):
+        s[i] = norms[order[i]]
+        for k in range(3):
+            vt[3 * i + k] = v[3 * k + order[i]]
+    tiny = 1e-300 + 1e-15 * s[0]  # columns this short carry no direction: u's column is completed instead
+    filled = 0
+    for i in range(3):
+        if s[i] > tiny:
+            for k in range(3):
+                u[3 * k + i] = w[3 * k + order[i]] / s[i]
+            filled += 1
+    for i in range(3):
+        s[i] *= scale
+    if filled == 0:
+        u[0] = 1.0
+        filled = 1
+    if filled == 1:  # any unit vector perpendicular to the first column: the axis least along it, made orthogonal
+        axis = 0
+        for k in range(1, 3):
+            if fabs(u[3 * k]) < fabs(u[3 * axis]):
+                axis = k
+        for k in range(3):
+            e[k] = 1.0 if k == axis else 0.0
+        dot = u[3 * axis]
+        size = 0.0
+        for k in range(3):
+            e[k] -= dot * u[3 * k]
+            size += e[k] * e[k]
+        for k in range(3):
+            u[3 * k + 1] = e[k] / sqrt(size)
+        filled = 2
+    if filled == 2:  # the cross product of the first two columns
+        u[2] = u[3] * u[7] - u[6] * u[4]
+        u[5] = u[6] * u[1] - u[0] * u[7]
+        u[8] = u[0] * u[4] - u[3] * u[1]
+
+
+def svd3(const double[:, ::1] a):
+    """(u, s, vt) of a 3 x 3 matrix, singular values descending, as numpy's ``svd`` (one-sided Jacobi)."""
+    cdef double m[9]
+    if a.shape[0] != 3 or a.shape[1] != 3:
+        raise ValueError("svd3 takes a 3 x 3 matrix")
+    _copy3(a, m)
+    u = np.empty((3, 3))
+    s = np.empty(3)
+    vt = np.empty((3, 3))
+    cdef double[:, ::1] out_u = u
+    cdef double[::1] out_s = s
+    cdef double[:, ::1] out_vt = vt
+    _svd3(m, &out_u[0, 0], &out_s[0], &out_vt[0, 0])
+    return u, s, vt
+
+
+cdef int fit_moments(const double* source_mean, const double* target_mean, const double* covariance,
+                     double* rotation, double* translation) noexcept nogil:
+    """R, t (row-major) of the least-squares rigid fit of pairs with these means and cross-covariance
+    sum (s_i - s_mean)(t_i - t_mean)^T: FITTED, or COINCIDENT / COLLINEAR with R, t the identity and zero."""
+    cdef double u[9]
+    cdef double s[3]
+    cdef double vt[9]
+    cdef double det
+    cdef int r, c, k, flip
+    _svd3(covariance, u, s, vt)
+    for k in range(9):
+        rotation[k] = 1.0 if k % 4 == 0 else 0.0
+    for k in range(3):
+        translation[k] = 0.0
+    if not (isfinite(s[0]) and s[0] > 0.0):
+        return COINCIDENT
+    if s[1] <= _COLLINEAR_TOL * s[0]:
+        return COLLINEAR
+    for flip in range(2):  # R = V U^T; if that is the reflection, turn about the least determined axis instead
+        for r in range(3):
+            for c in range(3):
+                rotation[3 * r + c] = vt[r] * u[3 * c] + vt[3 + r] * u[3 * c + 1] + vt[6 + r] * u[3 * c + 2]
+        det = (rotation[0] * (rotation[4] * rotation[8] - rotation[5] * rotation[7])
+               - rotation[1] * (rotation[3] * rotation[8] - rotation[5] * rotation[6])
+               + rotation[2] * (rotation[3] * rotation[7] - rotation[4] * rotation[6]))
+        if det >= 0 or flip == 1:
+            break
+        for k in range(3):
+            vt[6 + k] = -vt[6 + k]
+    for r in range(3):
+        translation[r] = target_mean[r] - (rotation[3 * r] * source_mean[0] + rotation[3 * r + 1] * source_mean[1]
+                                           + rotation[3 * r + 2] * source_mean[2])
+    return FITTED
+
+
+def fit(const double[::1] source_mean, const double[::1] target_mean, const double[:, ::1] covariance):
+    """(FITTED / COINCIDENT / COLLINEAR, R, t) of the closed-form fit from paired points' moments."""
+    cdef double h[9]
+    cdef double ms[3]
+    cdef double mt[3]
+    cdef int i, failure
+    if source_mean.shape[0] != 3 or target_mean.shape[0] != 3 or covariance.shape[0] != 3 \
+            or covariance.shape[1] != 3:
+        raise ValueError("fit takes two means of 3 and a 3 x 3 cross-covariance")
+    _copy3(covariance, h)
+    for i in range(3):
+        ms[i] = source_mean[i]
+        mt[i] = target_mean[i]
+    rotation = np.empty((3, 3))
+    translation = np.empty(3)
+    cdef double[:, ::1] out_r = rotation
+    cdef double[::1] out_t = translation
+    failure = fit_moments(ms, mt, h, &out_r[0, 0], &out_t[0])
+    return failure, rotation, translation
 
 
 cdef double _balance(const double[:, ::1] system) noexcept nogil:

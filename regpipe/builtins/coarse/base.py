@@ -7,7 +7,6 @@ import time
 
 import attrs
 import numpy as np
-from numba import njit
 
 from regpipe.builtins.coarse.features import MIN_CORRESPONDENCES, Orientation, cloud_features, match_features
 from regpipe.cloud import PointCloud
@@ -32,13 +31,6 @@ GEOMETRY_CONDITION_TOL = 1e-3
 #: Stop reasons of a coarse registrar besides regpipe.kit.StopReason's.
 CONFIDENCE = "confidence"  # RANSAC: the inlier ratio found makes further samples pointless
 WEIGHTS_SETTLED = "weights-settled"  # GNC: the weights stopped changing
-
-
-@njit(cache=True, inline="always")
-def point_distance(points, i, j):
-    """Distance between rows i and j of an N x 3 array (compiled, inlined into the estimators' loops)."""
-    d0, d1, d2 = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1], points[i, 2] - points[j, 2]
-    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 def more_than_one(instance, attribute, value) -> None:

@@ -6,12 +6,19 @@ import attrs
 import numpy as np
 from numba import njit
 
-from regpipe.builtins.coarse.base import WEIGHTS_SETTLED, CoarseRegistrar, more_than_one, point_distance
+from regpipe.builtins.coarse.base import WEIGHTS_SETTLED, CoarseRegistrar, more_than_one
 from regpipe.builtins.coarse.features import MIN_CORRESPONDENCES
 from regpipe.component import Component
 from regpipe.hookspecs import hookimpl
 from regpipe.kit import DegenerateCorrespondences, StopReason, at_least_one, best_fit_transform, positive
 from regpipe.memory import check_fits
+
+
+@njit(cache=True, inline="always")
+def _distance(points, i, j):
+    """Distance between rows i and j of an N x 3 array (inlined into the loop below)."""
+    d0, d1, d2 = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1], points[i, 2] - points[j, 2]
+    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 @njit(cache=True)
@@ -26,7 +33,7 @@ def _compatibility(src, dst, bound):
     degree = np.zeros(n, np.int64)
     for i in range(n):
         for j in range(i + 1, n):
-            if abs(point_distance(src, i, j) - point_distance(dst, i, j)) <= bound:
+            if abs(_distance(src, i, j) - _distance(dst, i, j)) <= bound:
                 adjacent[i, j] = adjacent[j, i] = True
                 degree[i] += 1
                 degree[j] += 1

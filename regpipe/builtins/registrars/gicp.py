@@ -6,8 +6,8 @@ point's normal.  A pair's residual is weighed by the inverse of the two
 covariances combined (the source's turned by the current estimate), and a
 Gauss-Newton step on the linearised rotation minimises the sum.  Target
 normals come from the target cloud or PCA over the pipeline's index; source
-normals from the source cloud or PCA over a k-d tree of the source (scipy),
-both inside the registration's time (``normal_neighbours`` nearest points,
+normals from the source cloud or PCA over a k-d tree of the source
+(warm-kdtree's, :func:`own_normals`), both inside the registration's time (``normal_neighbours`` nearest points,
 within ``normal_radius`` if set).  Each iteration's normal equations are
 regpipe.kit.reduction's pair walk with this module's factor,
 :func:`plane_to_plane`.

@@ -106,3 +106,21 @@ def test_svd3_of_zero_is_zero_singular_values_and_orthonormal_factors():
     assert s.tolist() == [0.0, 0.0, 0.0]
     np.testing.assert_array_equal(u @ u.T, np.eye(3))
     np.testing.assert_array_equal(vt @ vt.T, np.eye(3))
+
+
+def test_fit_from_moments_recovers_a_known_motion_and_refuses_wrong_shapes():
+    from regpipe.kit import fit_from_moments
+    from regpipe.kit.alignment import svd3
+
+    rng = np.random.default_rng(4)
+    source = rng.normal(size=(50, 3))
+    truth = Rotation.from_rotvec([0.3, -1.2, 0.5]).as_matrix()
+    target = source @ truth.T + [1.0, 2.0, -3.0]
+    ms, mt = source.mean(axis=0), target.mean(axis=0)
+    rotation, translation = fit_from_moments(ms, mt, (source - ms).T @ (target - mt))
+    np.testing.assert_allclose(rotation, truth, atol=1e-12)
+    np.testing.assert_allclose(translation, [1.0, 2.0, -3.0], atol=1e-12)
+    with pytest.raises(ValueError, match="two means of 3"):
+        fit_from_moments(ms[:2], mt, np.eye(3))
+    with pytest.raises(ValueError, match="3 x 3"):
+        svd3(np.eye(2))

@@ -5,7 +5,7 @@ and estimate the motion from scratch, so any starting pose works; refine their
 estimate with a local registrar (``icp-plane``) afterwards.
 
 Modules: ``features`` (the feature step below), ``base`` (the registration frame both share), ``ransac`` and
-``gnc`` (one estimator each, with its component).
+``gnc`` (one estimator each, with its component); ``_ransac.pyx``, fpfh-ransac's sampling loop in C.
 
 The shared feature step (regpipe.builtins.coarse.features), the same for both clouds:
 
@@ -22,7 +22,7 @@ The shared feature step (regpipe.builtins.coarse.features), the same for both cl
 5. correspondences: each source feature's nearest target feature (a k-d tree on the 33-D features), kept when it is
    mutual (``mutual``) and, with ``ratio``, when it passes Lowe's ratio test.
 
-``fpfh-ransac`` samples 3 correspondences at a time (seeded), rejects samples whose pairwise distances differ by
+``fpfh-ransac`` samples 3 correspondences at a time (seeded: numpy's generator), rejects samples whose pairwise distances differ by
 more than ``edge_length_ratio`` (Open3D's CorrespondenceCheckerBasedOnEdgeLength) and fits whose three points land
 farther than the inlier threshold, counts inliers of the rest, and stops early when ``confidence`` says more
 samples are pointless; the best hypothesis's inliers are fitted by Kabsch.  ``fpfh-gnc`` prunes the

@@ -12,18 +12,16 @@ of each call of the 8. The compiled kernel alone (no Python around it) is timed 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+import defaults_real  # this checkout's regpipe first on the path, and the real-data folder
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=300)
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or HERE.parents[1] / "shared" / "data" / "real"))
+    parser.add_argument("--data", type=Path, default=defaults_real.default_data())
     args = parser.parse_args()
     from regpipe import runtime
 

@@ -283,12 +283,17 @@ def selected(available: dict, only: str | None) -> tuple[list, list]:
     return wanted, unknown
 
 
+def default_data() -> Path:
+    """The folder of the files other projects publish: $REGPIPE_REAL_DATA, else the repository's sibling
+    ../shared/data/real."""
+    return Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real")
+
+
 def add_case_options(parser, only: str | None) -> None:
     """``--only`` (default ``only``) and ``--data``, as every script over these cases takes them."""
     parser.add_argument("--only", default=only, help="comma list of case names or prefixes ('bunny', 'lidar', "
                                                      f"'3dmatch'){f'; default {only}' if only else ''}")
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or ROOT.parent / "shared" / "data" / "real"))
+    parser.add_argument("--data", type=Path, default=default_data())
 
 
 def asked_cases(parser, args) -> tuple[dict, list]:

@@ -16,7 +16,6 @@ from __future__ import annotations
 from regpipe import runtime; runtime.configure()  # noqa: E702
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -27,6 +26,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import defaults_real  # noqa: E402
 import lidar_rings  # noqa: E402
 
 import regpipe  # noqa: E402
@@ -52,8 +52,7 @@ class KnnOnly:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--data", type=Path,
-                        default=Path(os.environ.get("REGPIPE_REAL_DATA") or HERE.parents[1] / "shared" / "data" / "real"))
+    parser.add_argument("--data", type=Path, default=defaults_real.default_data())
     args = parser.parse_args()
     _, lidar, _ = lidar_rings.pair()
     clouds = {"pcl bun4": regpipe.read_cloud(args.data / "pcl-bunny" / "bun4.pcd"),
